@@ -1,0 +1,139 @@
+"""``map-testbed``: the user command line.
+
+Subcommands: ``simulate`` and ``report`` (in-process), plus those other packages register:
+``synthesize``, ``analyze``, ``synthesis-report`` (gain_synthesis) and ``run``, ``topics``, ``echo``,
+``demo`` (ROS 2, multi-process).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from pathlib import Path
+
+from tqdm import tqdm
+
+from lpv_controller_node.control import ControllerConfigError
+from lpv_controller_node.gain_grid import GainGridError
+from map_patient_node.patient import PatientConfigError
+from scenarios.schema import ScenarioError, load_scenario
+
+# Modules that add subcommands through ``add_subcommands(subparsers)``.
+_PLUGINS = ("gain_synthesis.cli", "scenarios.ros_cli")
+USER_ERRORS = (ScenarioError, GainGridError, ControllerConfigError, PatientConfigError)
+
+
+def simulate_to_folder(scenario_path: str, controller_kind: str, out_dir: Path, *,
+                       duration_s: float | None = None, seed: int | None = None,
+                       show_progress: bool = True) -> int:
+    """Run one scenario in-process and write its result folder; return an exit code."""
+    from scenarios.closed_loop import simulate
+    from scenarios.results import ResultWriter
+
+    scenario = load_scenario(scenario_path)
+    overrides: dict[str, object] = {}
+    if duration_s is not None:
+        overrides["duration_s"] = duration_s
+    if seed is not None:
+        overrides["seed"] = seed
+    if overrides:
+        scenario = scenario.with_overrides(**overrides)
+    writer = ResultWriter(out_dir, scenario, controller_kind)
+    bar = tqdm(total=scenario.n_steps, desc=f"{scenario.name}/{controller_kind}", unit="step",
+               disable=not show_progress, file=sys.stderr, leave=False)
+
+    def progress(done: int, total: int) -> None:
+        bar.update(done - bar.n)
+
+    result = None
+    try:
+        result = simulate(scenario, controller_kind, on_record=writer.add, progress=progress)
+    finally:
+        bar.close()
+        if result is None:
+            writer.finalize(False, "crashed (exception during simulation)")
+    metrics = writer.finalize(result.complete, result.reason)
+    status = "complete" if result.complete else f"INCOMPLETE ({result.reason})"
+    print(f"{scenario.name} / {controller_kind}: {status}, {writer.rows} steps -> {out_dir}")
+    if metrics is not None:
+        print(f"  IAE {metrics.iae_mmhg_s:.0f} mmHg s, in band {metrics.time_in_band_fraction:.1%}, "
+              f"mean settling {metrics.mean_settling_time_s:.0f} s, drug {metrics.total_drug_ml:.1f} ml")
+    return 0 if result.complete else 130
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    scenario = load_scenario(args.scenario)
+    kind = args.controller or scenario.controllers[0]
+    return simulate_to_folder(args.scenario, kind, Path(args.out), duration_s=args.duration_s,
+                              seed=args.seed, show_progress=not args.quiet)
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from scenarios.report import write_comparison
+
+    for d in args.run_dirs:
+        if not (Path(d) / "manifest.json").exists():
+            print(f"map-testbed report: {d}: not a run folder (no manifest.json)", file=sys.stderr)
+            return 2
+    paths = write_comparison(args.run_dirs, args.out, title=args.title)
+    for p in paths:
+        print(p)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="map-testbed",
+        description="Closed-loop MAP control testbed: virtual patients, LPV and PI controllers, "
+                    "gain synthesis, ROS 2 runs.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("simulate", help="run a scenario in-process and write a result folder",
+                       description="Run SCENARIO in one process (no ROS) and write DIR with "
+                                   "manifest.json, timeseries.csv, metrics.json, plots, summary.md.")
+    p.add_argument("scenario", help="scenario YAML file, or a shipped scenario name "
+                                    "(e.g. paper_tracking)")
+    p.add_argument("--controller", choices=["lpv", "pi", "manual"],
+                   help="control law (default: the scenario's first controller)")
+    p.add_argument("--out", required=True, help="result folder to write")
+    p.add_argument("--duration-s", type=float, help="override the scenario duration [s]")
+    p.add_argument("--seed", type=int, help="override the scenario seed")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_simulate)
+
+    p = sub.add_parser("report", help="overlay several runs in one figure and one table",
+                       description="Overlay result folders (e.g. LPV vs PI) in OUT/comparison.png "
+                                   "and OUT/comparison.md.")
+    p.add_argument("run_dirs", nargs="+", help="result folders written by simulate or run")
+    p.add_argument("--out", default="report", help="output folder (default: report)")
+    p.add_argument("--title", help="figure title")
+    p.set_defaults(func=_cmd_report)
+
+    for name in _PLUGINS:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name != name:
+                raise
+            continue
+        module.add_subcommands(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        code: int = args.func(args)
+    except USER_ERRORS as exc:
+        print(f"map-testbed {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"map-testbed {args.command}: interrupted", file=sys.stderr)
+        return 130
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

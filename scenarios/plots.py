@@ -1,0 +1,117 @@
+"""PNG figures of runs: MAP vs reference and infusion (like the paper's Figs. 3, 5, 6), scheduling
+parameters, and the output-disturbance profile (like Fig. 4)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from numpy.typing import NDArray  # noqa: E402
+
+Series = dict[str, NDArray[np.float64]]
+COLORS = {"lpv": "tab:blue", "pi": "tab:red", "manual": "tab:green"}
+
+
+def _minutes(t_s: NDArray[np.float64]) -> NDArray[np.float64]:
+    return np.asarray(t_s, dtype=float) / 60.0
+
+
+def plot_run(series: Series, title: str, out_dir: Path, controller_kind: str) -> list[Path]:
+    """Write ``map_infusion.png`` and ``scheduling.png`` for one run; return their paths."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t = _minutes(series["t_s"])
+    color = COLORS.get(controller_kind, "tab:blue")
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    ax1.plot(t, series["map_mmhg"], color=color, alpha=0.35, lw=0.7, label="measured MAP")
+    ax1.plot(t, series["map_true_mmhg"], color=color, lw=1.5, label=f"MAP ({controller_kind})")
+    ax1.step(t, series["reference_mmhg"], "k--", where="post", lw=1.2, label="reference")
+    ax1.set_ylabel("MAP [mmHg]")
+    ax1.grid(alpha=0.3)
+    ax1.legend(loc="best", fontsize=8)
+    ax1.set_title(title)
+    ax2.step(t, series["infusion_ml_per_h"], color=color, where="post", lw=1.2)
+    ax2.set_ylabel("phenylephrine [ml/h]")
+    ax2.set_xlabel("time [min]")
+    ax2.grid(alpha=0.3)
+    fig.tight_layout()
+    p1 = out_dir / "map_infusion.png"
+    fig.savefig(p1, dpi=110)
+    plt.close(fig)
+
+    fig, axes = plt.subplots(4, 1, figsize=(9, 7), sharex=True)
+    for ax, key, est, label in (
+        (axes[0], "K_mmhg_h_per_ml", "K_est_mmhg_h_per_ml", "K [mmHg h/ml]"),
+        (axes[1], "T_s", "T_est_s", "T [s]"),
+        (axes[2], "tau_s", "tau_est_s", "tau [s]"),
+    ):
+        ax.plot(t, series[key], color="k", lw=1.2, label="true")
+        if est in series and not np.allclose(series[est], series[key]):
+            ax.plot(t, series[est], color="tab:orange", lw=1.0, ls="--", label="estimate")
+            ax.legend(fontsize=8)
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[3].plot(t, series["output_disturbance_mmhg"], color="tab:purple", lw=1.2)
+    axes[3].set_ylabel("d_o [mmHg]")
+    axes[3].set_xlabel("time [min]")
+    axes[3].grid(alpha=0.3)
+    axes[0].set_title(f"{title}: scheduling parameters and output disturbance")
+    fig.tight_layout()
+    p2 = out_dir / "scheduling.png"
+    fig.savefig(p2, dpi=110)
+    plt.close(fig)
+    return [p1, p2]
+
+
+def plot_comparison(runs: Sequence[tuple[str, Series]], title: str, path: Path) -> Path:
+    """Overlay several runs (label, series) in one MAP + infusion figure."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    ref_drawn = False
+    for i, (label, s) in enumerate(runs):
+        t = _minutes(s["t_s"])
+        kind = label.split()[0].lower()
+        color = COLORS.get(kind, f"C{i}")
+        ax1.plot(t, s["map_true_mmhg"], color=color, lw=1.5, label=label)
+        if not ref_drawn:
+            ax1.step(t, s["reference_mmhg"], "k--", where="post", lw=1.2, label="reference")
+            ref_drawn = True
+        ax2.step(t, s["infusion_ml_per_h"], color=color, where="post", lw=1.2, label=label)
+    ax1.set_ylabel("MAP [mmHg]")
+    ax1.set_title(title)
+    ax1.grid(alpha=0.3)
+    ax1.legend(fontsize=8)
+    ax2.set_ylabel("phenylephrine [ml/h]")
+    ax2.set_xlabel("time [min]")
+    ax2.grid(alpha=0.3)
+    ax2.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_disturbance(t_s: NDArray[np.float64], components: Sequence[tuple[str, NDArray[np.float64]]],
+                     title: str, path: Path) -> Path:
+    """The output-disturbance profile by component and in total (like the paper's Fig. 4)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig, ax = plt.subplots(figsize=(9, 3.2))
+    t = _minutes(t_s)
+    total = np.zeros_like(t)
+    for label, values in components:
+        ax.plot(t, values, lw=1.0, label=label)
+        total = total + values
+    ax.plot(t, total, "k", lw=1.6, label="total d_o")
+    ax.set_xlabel("time [min]")
+    ax.set_ylabel("d_o [mmHg]")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,284 @@
+"""Scenario files (YAML): schema, validation with field-named errors, and profile evaluation.
+
+A scenario fixes everything a run needs: duration, control period, seed, the patient (fixed
+coefficients or a cohort draw), the reference MAP profile, output disturbances, measurement noise,
+scheduling-estimation error and the controller settings. Reference and disturbance shapes are
+**defaults** of this project: the paper gives no numbers for them (DESIGN.md section 7).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+SCENARIO_DIR = Path(__file__).resolve().parent
+SCHEMA_VERSION = 1
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+
+
+class ScenarioError(ValueError):
+    """A scenario is invalid. ``str(err)`` is one line naming the field and the value."""
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class CoefficientsSpec(_Model):
+    """Table I coefficients of one patient (paper eq. (24a-c))."""
+
+    a_k_s: Positive = 550.0
+    k0_mmhg_h_per_ml: Positive = 0.55
+    k1_h_per_ml: NonNeg = 0.0045
+    b_T_h_per_ml: NonNeg = 2.0e-4
+    a_tau1_s: Positive = 10.0
+    a_tau2_s2: Positive = 10.0
+    b_tau1_s: NonNeg = 100.0
+
+
+class ConstantParametersSpec(_Model):
+    K_mmhg_h_per_ml: Positive
+    T_s: Positive
+    tau_s: NonNeg
+
+
+class PatientSpec(_Model):
+    """The virtual patient: fixed coefficients, or patient ``cohort_index`` of the seeded cohort."""
+
+    kind: Literal["fixed", "cohort"] = "fixed"
+    coefficients: CoefficientsSpec = CoefficientsSpec()
+    cohort_index: Annotated[int, Field(ge=0)] = 0
+    baseline_map_mmhg: Annotated[float, Field(gt=0, le=200, allow_inf_nan=False)] = 70.0
+    T0_s: NonNeg = 150.0
+    T_min_s: Positive = 100.0
+    T_max_s: Positive = 400.0
+    tau_law_rate_unit: Literal["ml_per_s", "ml_per_h"] = "ml_per_s"
+    tau_max_s: NonNeg | None = 70.0
+    delay_scale: Positive = 1.0
+    constant_parameters: ConstantParametersSpec | None = None
+
+
+class ReferencePoint(_Model):
+    t_s: NonNeg
+    map_mmhg: Annotated[float, Field(gt=0, le=200, allow_inf_nan=False)]
+
+
+class Disturbance(_Model):
+    """One output-disturbance component ``d_o(t)`` [mmHg]; components add.
+
+    Shapes: ``step`` (A from ``start_s``), ``ramp`` (0 to A over ``rise_s``, then held),
+    ``pulse`` (trapezoid: up over ``rise_s``, held ``hold_s``, back to 0 over ``fall_s``),
+    ``exponential`` (A (1 - exp(-(t - start)/rise_s)), then decays with ``fall_s`` after ``hold_s``).
+    """
+
+    label: str = ""
+    shape: Literal["step", "ramp", "pulse", "exponential"]
+    start_s: NonNeg
+    amplitude_mmhg: Finite
+    rise_s: Positive = 1.0
+    hold_s: NonNeg = 1.0e9
+    fall_s: Positive = 1.0
+
+    def value_at(self, t_s: float) -> float:
+        dt = t_s - self.start_s
+        if dt < 0:
+            return 0.0
+        a = self.amplitude_mmhg
+        if self.shape == "step":
+            return a
+        if self.shape == "ramp":
+            return a * min(dt / self.rise_s, 1.0)
+        if self.shape == "pulse":
+            if dt < self.rise_s:
+                return a * dt / self.rise_s
+            dt -= self.rise_s
+            if dt < self.hold_s:
+                return a
+            dt -= self.hold_s
+            return a * max(1.0 - dt / self.fall_s, 0.0)
+        # exponential rise, optional exponential decay after the hold
+        if dt <= self.hold_s:
+            return a * (1.0 - math.exp(-dt / self.rise_s))
+        peak = a * (1.0 - math.exp(-self.hold_s / self.rise_s))
+        return peak * math.exp(-(dt - self.hold_s) / self.fall_s)
+
+
+class NoiseSpec(_Model):
+    """Band-limited white measurement noise: ``sigma = sqrt(intensity / sample period)``."""
+
+    intensity_mmhg2_s: NonNeg = 0.0
+
+
+class EstimationSpec(_Model):
+    """Scheduling estimate sent to the controller: ``rho_hat = scale * rho + bias``."""
+
+    K_scale: Positive = 1.0
+    T_scale: Positive = 1.0
+    tau_scale: NonNeg = 1.0
+    tau_bias_s: Finite = 0.0
+
+
+class LimitsSpec(_Model):
+    max_rate_ml_per_h: Positive = 120.0
+    max_slew_ml_per_h_per_s: Positive | None = None
+
+
+class PISpec(_Model):
+    """PI gains; when ``kp``/``ti`` are absent, SIMC tuning on the given plant."""
+
+    kp_ml_per_h_per_mmhg: Positive | None = None
+    ti_s: Positive | None = None
+    simc_K_mmhg_h_per_ml: Positive = 0.5
+    simc_T_s: Positive = 250.0
+    simc_tau_s: Positive = 35.0
+    simc_tau_c_s: Positive | None = None
+
+    @model_validator(mode="after")
+    def _both_or_none(self) -> PISpec:
+        if (self.kp_ml_per_h_per_mmhg is None) != (self.ti_s is None):
+            raise ValueError("give both kp_ml_per_h_per_mmhg and ti_s, or neither (SIMC)")
+        return self
+
+
+class ManualSpec(_Model):
+    start_s: list[NonNeg] = [0.0]
+    rate_ml_per_h: list[NonNeg] = [0.0]
+
+    @model_validator(mode="after")
+    def _shape(self) -> ManualSpec:
+        if len(self.start_s) != len(self.rate_ml_per_h) or not self.start_s:
+            raise ValueError("start_s and rate_ml_per_h must be non-empty lists of equal length")
+        if any(b <= a for a, b in zip(self.start_s, self.start_s[1:], strict=False)):
+            raise ValueError(f"start_s must be strictly increasing, got {self.start_s}")
+        return self
+
+
+class ControllerSpec(_Model):
+    limits: LimitsSpec = LimitsSpec()
+    anti_windup: bool = True
+    gain_grid: str | None = None  # path; None = shipped default grid
+    pi: PISpec = PISpec()
+    manual: ManualSpec = ManualSpec()
+
+
+class Scenario(_Model):
+    """A validated scenario (see the module docstring and ``scenarios/*.yaml``)."""
+
+    schema_version: Literal[1] = 1
+    name: Annotated[str, Field(min_length=1)]
+    description: str = ""
+    duration_s: Positive
+    control_period_s: Annotated[float, Field(gt=0, le=60, allow_inf_nan=False)] = 1.0
+    seed: Annotated[int, Field(ge=0)] = 0
+    patient: PatientSpec = PatientSpec()
+    reference: list[ReferencePoint] = Field(min_length=1)
+    disturbances: list[Disturbance] = []
+    noise: NoiseSpec = NoiseSpec()
+    estimation: EstimationSpec = EstimationSpec()
+    controllers: list[Literal["lpv", "pi", "manual"]] = ["lpv", "pi"]
+    controller: ControllerSpec = ControllerSpec()
+    target_band_mmhg: Positive = 5.0
+    hypotension_threshold_mmhg: Positive = 65.0
+
+    @field_validator("reference")
+    @classmethod
+    def _reference_ordered(cls, points: list[ReferencePoint]) -> list[ReferencePoint]:
+        if points[0].t_s != 0:
+            raise ValueError(f"the first point must be at t_s = 0, got t_s = {points[0].t_s}")
+        for i in range(1, len(points)):
+            if points[i].t_s <= points[i - 1].t_s:
+                raise ValueError(
+                    f"times must be strictly increasing: point {i} has t_s = {points[i].t_s} "
+                    f"after t_s = {points[i - 1].t_s}"
+                )
+        return points
+
+    @model_validator(mode="after")
+    def _cross_checks(self) -> Scenario:
+        steps = self.duration_s / self.control_period_s
+        if abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
+            raise ValueError(
+                f"duration_s ({self.duration_s}) must be a whole number of control periods "
+                f"({self.control_period_s} s)"
+            )
+        if self.patient.T_min_s >= self.patient.T_max_s:
+            raise ValueError(
+                f"patient.T_min_s ({self.patient.T_min_s}) must be below patient.T_max_s "
+                f"({self.patient.T_max_s})"
+            )
+        return self
+
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.duration_s / self.control_period_s))
+
+    def reference_at(self, t_s: float) -> float:
+        """Reference MAP [mmHg] at ``t_s`` (piecewise constant)."""
+        value = self.reference[0].map_mmhg
+        for p in self.reference:
+            if p.t_s <= t_s + 1e-9:
+                value = p.map_mmhg
+            else:
+                break
+        return value
+
+    def disturbance_at(self, t_s: float) -> float:
+        """Output disturbance ``d_o`` [mmHg] at ``t_s`` (sum of components)."""
+        return sum(d.value_at(t_s) for d in self.disturbances)
+
+    def with_overrides(self, **changes: Any) -> Scenario:
+        """A copy with top-level fields replaced, re-validated."""
+        data = self.model_dump()
+        data.update(changes)
+        return parse_scenario(data, source="<overrides>")
+
+
+def _format_error(err: ValidationError, source: str) -> str:
+    first = err.errors()[0]
+    loc = ".".join(str(p) for p in first["loc"]) or "<root>"
+    msg = first["msg"]
+    value = first.get("input")
+    shown = "" if isinstance(value, dict | list) else f" (got {value!r})"
+    more = f" [+{err.error_count() - 1} more]" if err.error_count() > 1 else ""
+    return f"{source}: field '{loc}': {msg}{shown}{more}"
+
+
+def parse_scenario(data: Any, source: str = "<scenario>") -> Scenario:
+    """Validate a decoded scenario document; raise :class:`ScenarioError` (one line) if invalid."""
+    if not isinstance(data, dict):
+        raise ScenarioError(f"{source}: expected a mapping at the top level, got {type(data).__name__}")
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as err:
+        raise ScenarioError(_format_error(err, source)) from None
+
+
+def resolve_scenario_path(name_or_path: str | Path) -> Path:
+    """A path as given, or the name of a shipped scenario (``paper_tracking``)."""
+    p = Path(name_or_path)
+    if p.exists():
+        return p
+    for candidate in (SCENARIO_DIR / p, SCENARIO_DIR / f"{p}.yaml", SCENARIO_DIR / "faults" / p,
+                      SCENARIO_DIR / "faults" / f"{p}.yaml"):
+        if candidate.exists():
+            return candidate
+    raise ScenarioError(f"scenario: no such file or shipped scenario {str(name_or_path)!r}")
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Load and validate a scenario YAML file (or a shipped scenario by name)."""
+    p = resolve_scenario_path(path)
+    try:
+        data = yaml.safe_load(p.read_text(encoding="utf-8"))
+    except yaml.YAMLError as exc:
+        raise ScenarioError(f"{p}: not valid YAML ({str(exc).splitlines()[0]})") from None
+    except OSError as exc:
+        raise ScenarioError(f"{p}: cannot be read ({exc.strerror})") from None
+    return parse_scenario(data, source=str(p))

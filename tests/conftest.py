@@ -1,0 +1,41 @@
+"""Shared test fixtures."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lpv_controller_node.gain_grid import GainGrid, save_gain_grid
+
+
+def pi_equivalent_grid(kp: float = 2.0, ti_s: float = 250.0) -> GainGrid:
+    """A TEST-ONLY gain grid, not the paper's synthesis.
+
+    With the fast actuator filter (Lambda = Omega = 50 /s) and k_u = 0, ``u ~ k_x y + k_xe x_e``,
+    so ``k_x = -kp * 0.5 / K`` and ``k_xe = kp / ti * 0.5 / K`` is a PI law whose loop gain does
+    not depend on the patient's sensitivity K: a known stabilizing, K-scheduled gain on which to
+    test interpolation and the LPV law.
+    """
+    K_axis = np.array([0.2, 0.5, 0.8])
+    T_axis = np.array([100.0, 400.0])
+    tau_axis = np.array([0.0, 70.0])
+    gains = np.zeros((3, 2, 2, 3))
+    for i, K in enumerate(K_axis):
+        gains[i, :, :, 0] = -kp * 0.5 / K
+        gains[i, :, :, 2] = kp / ti_s * 0.5 / K
+    return GainGrid(K_axis, T_axis, tau_axis, gains, certificate="none",
+                    design={"note": "test-only PI-equivalent gains"})
+
+
+@pytest.fixture
+def test_grid() -> GainGrid:
+    return pi_equivalent_grid()
+
+
+@pytest.fixture
+def test_grid_path(tmp_path: Path) -> Path:
+    path = tmp_path / "test_grid.json"
+    save_gain_grid(pi_equivalent_grid(), path)
+    return path
