@@ -20,7 +20,7 @@ from map_patient_node.patient import PatientConfigError
 from scenarios.schema import ScenarioError, load_scenario
 
 # Modules that add subcommands through ``add_subcommands(subparsers)``.
-_PLUGINS = ("gain_synthesis.cli", "scenarios.ros_cli")
+_PLUGINS = ("gain_synthesis.cli", "scenarios.ros_cli", "scenarios.cohort_cli")
 USER_ERRORS = (ScenarioError, GainGridError, ControllerConfigError, PatientConfigError)
 
 

@@ -1,0 +1,57 @@
+"""Wall time of a one-hour scenario in-process (issue 2 target: < 0.5 s, > 7000x real time).
+
+Usage: python benchmarks/closed_loop.py [--repeats N]
+
+Prints the median over N repeats for the PI and LPV laws on paper_tracking (3600 steps of 1 s),
+and the ratio to real time. The LPV run uses the shipped gain grid when it exists, otherwise a
+test-only PI-equivalent grid (said in the output).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from lpv_controller_node.gain_grid import DEFAULT_GAIN_GRID_PATH, GainGrid, load_gain_grid  # noqa: E402
+from scenarios.closed_loop import simulate  # noqa: E402
+from scenarios.schema import load_scenario  # noqa: E402
+
+
+def _grid() -> tuple[GainGrid, str]:
+    if DEFAULT_GAIN_GRID_PATH.exists():
+        return load_gain_grid(), "shipped grid"
+    from tests.conftest import pi_equivalent_grid
+
+    return pi_equivalent_grid(), "TEST-ONLY grid (no shipped grid yet)"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=7)
+    args = parser.parse_args()
+    scenario = load_scenario("paper_tracking")
+    grid, grid_note = _grid()
+    print(f"scenario {scenario.name}: {scenario.duration_s:.0f} s simulated, "
+          f"{scenario.n_steps} steps of {scenario.control_period_s} s")
+    for kind in ("pi", "lpv"):
+        times = []
+        for _ in range(args.repeats):
+            t0 = time.perf_counter()
+            res = simulate(scenario, kind, gain_grid=grid if kind == "lpv" else None)
+            times.append(time.perf_counter() - t0)
+            assert res.complete
+        med = statistics.median(times)
+        note = f" ({grid_note})" if kind == "lpv" else ""
+        print(f"{kind:>3}: median {med * 1e3:7.1f} ms over {args.repeats} runs "
+              f"(min {min(times) * 1e3:.1f}, max {max(times) * 1e3:.1f}); "
+              f"{scenario.duration_s / med:,.0f}x real time; "
+              f"{med / scenario.n_steps * 1e6:.1f} us/step{note}")
+
+
+if __name__ == "__main__":
+    main()
