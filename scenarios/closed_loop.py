@@ -27,6 +27,7 @@ from lpv_controller_node.control import (
     make_controller,
 )
 from lpv_controller_node.gain_grid import DEFAULT_GAIN_GRID_PATH, GainGrid, load_gain_grid
+from lpv_controller_node.safety import SafetyConfig, SupervisedController
 from map_patient_node.patient import (
     ConstantParameters,
     Measurement,
@@ -112,18 +113,26 @@ def pi_gains(scenario: Scenario) -> PIGains:
 
 
 def build_controller(scenario: Scenario, kind: str, gain_grid: GainGrid | None = None) -> Controller:
-    """A fresh controller of ``kind`` (``lpv``, ``pi``, ``manual``) configured by ``scenario``."""
+    """A fresh controller of ``kind`` (``lpv``, ``pi``, ``manual``) configured by ``scenario``.
+
+    Closed-loop laws are wrapped in the safety supervisor (measurement checks, fallback) unless
+    ``controller.safety.enabled`` is false; MANUAL is the operator's rate and is not supervised.
+    """
     grid = gain_grid
     if kind == "lpv" and grid is None:
         grid = load_gain_grid(gain_grid_path(scenario))
     m = scenario.controller.manual
-    return make_controller(
+    law = make_controller(
         kind,
         controller_config(scenario),
         gain_grid=grid,
         pi_gains=pi_gains(scenario),
         manual_program=ManualProgram(tuple(m.start_s), tuple(m.rate_ml_per_h)),
     )
+    safety = scenario.controller.safety
+    if kind == "manual" or not safety.enabled:
+        return law
+    return SupervisedController(law, SafetyConfig(**safety.model_dump(exclude={"enabled"})))
 
 
 def estimate_scheduling(meas: Measurement, estimation: EstimationSpec) -> SchedulingParameters:

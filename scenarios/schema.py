@@ -160,8 +160,25 @@ class ManualSpec(_Model):
         return self
 
 
+class SafetySpec(_Model):
+    """Measurement checks and fallback policy (lpv_controller_node.safety.SafetyConfig)."""
+
+    enabled: bool = True
+    plausible_min_mmhg: NonNeg = 20.0
+    plausible_max_mmhg: Positive = 200.0
+    max_rate_mmhg_per_s: Positive = 10.0
+    spike_confirm_samples: Annotated[int, Field(ge=1)] = 3
+    frozen_samples: Annotated[int, Field(ge=2)] = 30
+    stale_after_s: Positive = 5.0
+    hold_cap_ml_per_h: NonNeg = 60.0
+    hold_time_s: NonNeg = 120.0
+    safe_rate_ml_per_h: NonNeg = 20.0
+    recovery_samples: Annotated[int, Field(ge=1)] = 10
+
+
 class ControllerSpec(_Model):
     limits: LimitsSpec = LimitsSpec()
+    safety: SafetySpec = SafetySpec()
     anti_windup: bool = True
     gain_grid: str | None = None  # path; None = shipped default grid
     pi: PISpec = PISpec()

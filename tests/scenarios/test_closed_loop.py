@@ -74,3 +74,10 @@ def test_delay_underestimate_sends_half_the_true_delay() -> None:
     late = rec[-1]
     assert late.tau_s > 0
     assert late.tau_est_s == pytest.approx(0.5 * late.tau_s)
+
+
+@pytest.mark.parametrize("name", ["paper_tracking", "paper_disturbance_noise",
+                                  "paper_delay_underestimate"])
+def test_paper_scenarios_run_in_auto_without_false_alarms(name: str) -> None:
+    rec = simulate(load_scenario(name), "pi").records
+    assert {r.mode for r in rec} == {"auto"}
