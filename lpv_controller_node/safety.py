@@ -158,6 +158,7 @@ class SupervisedController:
         self.mode = ControllerMode.STOPPED
         self.rate_ml_per_h = 0.0
         self._s = _State()
+        self._drained = 0
         self.transitions: list[tuple[float, ControllerMode, str]] = []
 
     def reset(self) -> None:
@@ -165,11 +166,18 @@ class SupervisedController:
         self.mode = ControllerMode.STOPPED
         self.rate_ml_per_h = 0.0
         self._s = _State()
+        self._drained = 0
         self.transitions = []
 
     @property
     def alarms(self) -> list[Alarm]:
         return list(self._s.alarms)
+
+    def drain_alarms(self) -> list[Alarm]:
+        """Alarms raised since the last call (for per-step recording and publishing)."""
+        new = self._s.alarms[self._drained:]
+        self._drained = len(self._s.alarms)
+        return new
 
     def _alarm(self, t_s: float, kind: AlarmKind, message: str) -> None:
         self._s.alarms.append(Alarm(t_s, kind, PRIORITY[kind], message))
@@ -253,7 +261,10 @@ class SupervisedController:
         self._alarm(now, kind, message)
         if kind in (AlarmKind.STAMP_DUPLICATED, AlarmKind.STAMP_OUT_OF_ORDER,
                     AlarmKind.STAMP_IN_FUTURE):
-            # Not a new sample: keep the current decision; it does not reset the valid run.
+            # Not a new sample: keep the current decision; it does not reset the valid run,
+            # but time still passes (a monitor re-sending its last sample goes stale).
+            if self._check_stale(now):
+                return self._fallback_output(now, inp, valid=False)
             return self._current_output(now, inp, valid=False)
         s.valid_run = 0
         if kind is AlarmKind.FROZEN_SIGNAL and s.started:
@@ -301,10 +312,15 @@ class SupervisedController:
             rate = cfg.safe_rate_ml_per_h
         rate = min(max(rate, 0.0), self.law.config.limits.max_rate_ml_per_h)
         self.rate_ml_per_h = rate
-        return ControlOutput(now, rate, ControllerMode.FALLBACK, measurement_valid=valid)
+        return ControlOutput(now, rate, ControllerMode.FALLBACK, x_e_mmhg_s=self._law_x_e(),
+                             measurement_valid=valid)
 
     def _current_output(self, now: float, inp: ControlInput, valid: bool) -> ControlOutput:
-        return ControlOutput(now, self.rate_ml_per_h, self.mode, measurement_valid=valid)
+        return ControlOutput(now, self.rate_ml_per_h, self.mode, x_e_mmhg_s=self._law_x_e(),
+                             measurement_valid=valid)
+
+    def _law_x_e(self) -> float:
+        return float(getattr(self.law, "x_e_mmhg_s", 0.0))
 
     def _resync(self, inp: ControlInput) -> None:
         """Bumpless transfer: seed the law so its next command continues the delivered rate."""

@@ -229,8 +229,9 @@ class SchedulingParameters:
 class Measurement:
     """One MAP sample and the true scheduling parameters at ``t_s``.
 
-    ``map_mmhg = MAP_b + x + d_o + noise`` (measured, (22) output plus baseline), ``map_true_mmhg
-    = MAP_b + x``; all pressures in mmHg.
+    ``map_true_mmhg = MAP_b + x + d_o`` is the patient's actual MAP ((22) output ``y`` plus the
+    baseline: a hemorrhage really lowers it), ``map_mmhg = map_true_mmhg + noise`` what the monitor
+    reads; all pressures in mmHg.
     """
 
     t_s: float
@@ -376,14 +377,14 @@ class Patient:
         h = float(sample_period_s)
         if not (math.isfinite(h) and h > 0.0):
             raise ValueError(f"sample_period_s={sample_period_s!r}: must be finite and > 0")
-        true_map = self._config.baseline_map_mmhg + self._x
+        true_map = self._config.baseline_map_mmhg + self._x + d_o  # (22): y = x + d_o
         noise = 0.0
         intensity = self._config.noise_intensity_mmhg2_s
         if intensity > 0.0:
             assert self._rng is not None
             noise = math.sqrt(intensity / h) * float(self._rng.standard_normal())
         rho = self.scheduling()
-        return Measurement(self._t, true_map + d_o + noise, true_map, d_o,
+        return Measurement(self._t, true_map + noise, true_map, d_o,
                            rho.K_mmhg_h_per_ml, rho.T_s, rho.tau_s)
 
     def _discretisation(self, h: float) -> tuple[float, ...]:

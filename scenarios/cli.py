@@ -82,6 +82,18 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_faults(args: argparse.Namespace) -> int:
+    from scenarios.fault_table import run_fault_table
+
+    outcomes = run_fault_table(args.out)
+    for o in outcomes:
+        print(f"{'PASS' if o.passed else 'FAIL'}  {o.scenario:<26} {o.controller:<4} "
+              f"detect {o.time_to_detect_s:6.1f} s  fallback {o.time_to_fallback_s:6.1f} s  "
+              f"MAP {o.map_true_min_mmhg:5.1f}-{o.map_true_max_mmhg:5.1f} mmHg")
+    print(f"{Path(args.out) / 'fault_table.md'}")
+    return 0 if all(o.passed for o in outcomes) else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="map-testbed",
@@ -109,6 +121,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="report", help="output folder (default: report)")
     p.add_argument("--title", help="figure title")
     p.set_defaults(func=_cmd_report)
+
+    p = sub.add_parser("faults", help="run every fault scenario and write the fault table",
+                       description="Run scenarios/faults/*.yaml with each of their controllers "
+                                   "in-process, judge each against its expect block, and write "
+                                   "OUT/fault_table.md and OUT/fault_table.json.")
+    p.add_argument("--out", default="fault_results", help="output folder (default: fault_results)")
+    p.set_defaults(func=_cmd_faults)
 
     for name in _PLUGINS:
         try:

@@ -39,6 +39,7 @@ from map_patient_node.patient import (
     patient_rngs,
     seed_sequence_rngs,
 )
+from scenarios.faults import FaultInjector
 from scenarios.schema import EstimationSpec, Scenario
 
 
@@ -165,6 +166,10 @@ class StepRecord:
     mode: str
     saturated: int
     scheduling_clamped: int
+    map_stamp_s: float
+    delivered_ml_per_h: float
+    faults: str
+    alarms: str
 
     @staticmethod
     def columns() -> list[str]:
@@ -182,10 +187,17 @@ def measure(patient: Patient, scenario: Scenario, t_s: float
 
 
 def control(controller: Controller, t_s: float, map_mmhg: float, reference_mmhg: float,
-            rho_hat: SchedulingParameters) -> ControlOutput:
-    """Step part 2 (controller side): the rate to hold over the next period."""
-    return controller.step(ControlInput(t_s, map_mmhg, reference_mmhg, rho_hat.K_mmhg_h_per_ml,
-                                        rho_hat.T_s, rho_hat.tau_s))
+            rho_hat: SchedulingParameters, stamp_s: float | None = None) -> ControlOutput:
+    """Step part 2 (controller side): the rate to hold over the next period.
+
+    ``stamp_s`` is the sample's stamp (default ``t_s``); a supervised controller judges it
+    against its clock ``t_s``.
+    """
+    inp = ControlInput(t_s if stamp_s is None else stamp_s, map_mmhg, reference_mmhg,
+                       rho_hat.K_mmhg_h_per_ml, rho_hat.T_s, rho_hat.tau_s)
+    if isinstance(controller, SupervisedController):
+        return controller.step(inp, now_s=t_s)
+    return controller.step(inp)
 
 
 def actuate(patient: Patient, rate_ml_per_h: float, period_s: float) -> None:
@@ -193,11 +205,21 @@ def actuate(patient: Patient, rate_ml_per_h: float, period_s: float) -> None:
     patient.advance(rate_ml_per_h, period_s)
 
 
+def drain_alarms(controller: Controller) -> str:
+    """Kinds of the alarms the controller raised since the last call, joined by ``|``."""
+    if isinstance(controller, SupervisedController):
+        return "|".join(a.kind.value for a in controller.drain_alarms())
+    return ""
+
+
 def make_record(meas: Measurement, rho_hat: SchedulingParameters, reference_mmhg: float,
-                out: ControlOutput) -> StepRecord:
+                out: ControlOutput, *, map_mmhg: float | None = None,
+                map_stamp_s: float | None = None, delivered_ml_per_h: float | None = None,
+                faults: str = "", alarms: str = "") -> StepRecord:
+    """One time-series row; the keyword fields default to the fault-free values."""
     return StepRecord(
         t_s=meas.t_s,
-        map_mmhg=meas.map_mmhg,
+        map_mmhg=meas.map_mmhg if map_mmhg is None else map_mmhg,
         map_true_mmhg=meas.map_true_mmhg,
         reference_mmhg=reference_mmhg,
         output_disturbance_mmhg=meas.output_disturbance_mmhg,
@@ -213,18 +235,32 @@ def make_record(meas: Measurement, rho_hat: SchedulingParameters, reference_mmhg
         mode=out.mode.value,
         saturated=int(out.saturated),
         scheduling_clamped=int(out.scheduling_clamped),
+        map_stamp_s=meas.t_s if map_stamp_s is None else map_stamp_s,
+        delivered_ml_per_h=out.rate_ml_per_h if delivered_ml_per_h is None else delivered_ml_per_h,
+        faults=faults,
+        alarms=alarms,
     )
 
 
-def step(patient: Patient, controller: Controller, scenario: Scenario, k: int) -> StepRecord:
+def step(patient: Patient, controller: Controller, scenario: Scenario, k: int,
+         faults: FaultInjector | None = None) -> StepRecord:
     """Advance the closed loop by one control period from ``t_k = k h``."""
     h = scenario.control_period_s
     t_s = k * h
     meas, rho_hat = measure(patient, scenario, t_s)
     reference = scenario.reference_at(t_s)
-    out = control(controller, t_s, meas.map_mmhg, reference, rho_hat)
-    actuate(patient, out.rate_ml_per_h, h)
-    return make_record(meas, rho_hat, reference, out)
+    if faults is None:
+        out = control(controller, t_s, meas.map_mmhg, reference, rho_hat)
+        actuate(patient, out.rate_ml_per_h, h)
+        return make_record(meas, rho_hat, reference, out, alarms=drain_alarms(controller))
+    rho_hat = faults.scheduling(t_s, rho_hat)
+    stamp_s, map_seen = faults.sensor(t_s, meas.map_mmhg)
+    out = control(controller, t_s, map_seen, reference, rho_hat, stamp_s=stamp_s)
+    delivered = faults.pump(t_s, out.rate_ml_per_h)
+    actuate(patient, delivered, h)
+    return make_record(meas, rho_hat, reference, out, map_mmhg=map_seen, map_stamp_s=stamp_s,
+                       delivered_ml_per_h=delivered, faults=faults.active_kinds(t_s),
+                       alarms=drain_alarms(controller))
 
 
 @dataclass
@@ -247,11 +283,12 @@ def simulate(scenario: Scenario, controller_kind: str, *, gain_grid: GainGrid | 
     """
     patient = build_patient(scenario)
     controller = build_controller(scenario, controller_kind, gain_grid)
+    faults = FaultInjector(scenario.faults, scenario.control_period_s) if scenario.faults else None
     records: list[StepRecord] = []
     n = scenario.n_steps
     try:
         for k in range(n):
-            rec = step(patient, controller, scenario, k)
+            rec = step(patient, controller, scenario, k, faults)
             records.append(rec)
             if on_record is not None:
                 on_record(rec)

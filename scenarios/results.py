@@ -33,6 +33,7 @@ from scenarios.plots import Series, plot_run
 from scenarios.schema import Scenario
 
 MANIFEST_SCHEMA = 1
+TEXT_COLUMNS = frozenset({"mode", "faults", "alarms"})
 _VERSIONED = ("map-testbed", "numpy", "scipy", "cvxpy", "clarabel", "pydantic", "ros-jazzy-rclpy",
               "mcap")
 
@@ -162,7 +163,7 @@ def _fmt(v: object) -> str:
 
 
 def read_timeseries(run_dir: str | Path) -> Series:
-    """Numeric columns of ``timeseries.csv`` as float arrays (``mode`` as an object array)."""
+    """Columns of ``timeseries.csv``: numbers as float arrays, text columns as object arrays."""
     path = Path(run_dir) / "timeseries.csv"
     with path.open(newline="", encoding="utf-8") as f:
         reader = csv.reader(f)
@@ -171,7 +172,7 @@ def read_timeseries(run_dir: str | Path) -> Series:
     out: Series = {}
     for i, name in enumerate(header):
         col = [r[i] for r in rows if len(r) == len(header)]
-        if name == "mode":
+        if name in TEXT_COLUMNS:
             out[name] = np.asarray(col, dtype=object)
         else:
             out[name] = np.asarray([float(v) for v in col], dtype=float)

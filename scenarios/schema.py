@@ -125,6 +125,56 @@ class EstimationSpec(_Model):
     tau_bias_s: Finite = 0.0
 
 
+FAULT_KINDS = ("sensor_dropout", "frozen_value", "spike", "nan_burst", "transducer_offset",
+               "pump_occlusion", "scheduling_bias")
+
+
+class FaultSpec(_Model):
+    """One injected fault, active over ``[start_s, start_s + duration_s)``.
+
+    - ``sensor_dropout``: the monitor delivers no new sample (it re-sends the last one, old stamp);
+    - ``frozen_value``: the monitor keeps delivering the value it had at the fault start;
+    - ``spike``: an artifact of ``spike_mmhg`` on one sample every ``spike_interval_s``;
+    - ``nan_burst``: the monitor delivers NaN;
+    - ``transducer_offset``: ``offset_mmhg`` added to every sample (transducer height error);
+    - ``pump_occlusion``: the pump delivers ``delivered_fraction`` of the commanded rate;
+    - ``scheduling_bias``: the scheduling estimate is off by ``tau_bias_s`` and ``K_scale``.
+    """
+
+    kind: Literal["sensor_dropout", "frozen_value", "spike", "nan_burst", "transducer_offset",
+                  "pump_occlusion", "scheduling_bias"]
+    start_s: NonNeg
+    duration_s: Positive = 1.0e9
+    label: str = ""
+    offset_mmhg: Finite = 0.0
+    spike_mmhg: Finite = 80.0
+    spike_interval_s: Positive = 60.0
+    delivered_fraction: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] = 0.0
+    tau_bias_s: Finite = 0.0
+    K_scale: Positive = 1.0
+
+    def active(self, t_s: float) -> bool:
+        return self.start_s <= t_s < self.start_s + self.duration_s
+
+
+class ExpectSpec(_Model):
+    """Pass criteria of a fault scenario, judged from the run's series (scenarios.fault_table).
+
+    Times are measured from the start of the first fault (detection, fallback) or from the end
+    of the last fault (recovery).
+    """
+
+    behaviour: Annotated[str, Field(min_length=1)]
+    alarms: list[str] = []
+    no_alarms: bool = False
+    detect_within_s: Positive | None = None
+    fallback_within_s: Positive | None = None
+    no_fallback: bool = False
+    recovers_within_s: Positive | None = None
+    map_true_min_mmhg: Finite | None = None
+    map_true_max_mmhg: Finite | None = None
+
+
 class LimitsSpec(_Model):
     max_rate_ml_per_h: Positive = 120.0
     max_slew_ml_per_h_per_s: Positive | None = None
@@ -201,6 +251,8 @@ class Scenario(_Model):
     estimation: EstimationSpec = EstimationSpec()
     controllers: list[Literal["lpv", "pi", "manual"]] = ["lpv", "pi"]
     controller: ControllerSpec = ControllerSpec()
+    faults: list[FaultSpec] = []
+    expect: ExpectSpec | None = None
     target_band_mmhg: Positive = 5.0
     hypotension_threshold_mmhg: Positive = 65.0
 

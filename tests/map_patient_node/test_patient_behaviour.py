@@ -121,13 +121,13 @@ def test_bad_durations_raise(bad: float) -> None:
 
 
 def test_measure_composes_map_and_does_not_advance() -> None:
-    """map = MAP_b + x + d_o (+ noise); map_true = MAP_b + x; time is unchanged."""
+    """map_true = MAP_b + x + d_o; map = map_true (+ noise); time is unchanged."""
     p = Patient(PatientConfig(baseline_map_mmhg=65.0))
     p.advance(60.0, 300.0)
     m = p.measure(output_disturbance_mmhg=-3.0, sample_period_s=2.0)
     assert m.t_s == p.t_s == 300.0
-    assert m.map_true_mmhg == 65.0 + p.x_mmhg
-    assert m.map_mmhg == m.map_true_mmhg - 3.0
+    assert m.map_true_mmhg == 65.0 + p.x_mmhg - 3.0
+    assert m.map_mmhg == m.map_true_mmhg
     assert m.output_disturbance_mmhg == -3.0
     rho = p.scheduling()
     assert (m.K_mmhg_h_per_ml, m.T_s, m.tau_s) == (rho.K_mmhg_h_per_ml, rho.T_s, rho.tau_s)

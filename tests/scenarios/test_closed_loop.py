@@ -64,7 +64,7 @@ def test_measurement_noise_has_the_stated_intensity() -> None:
     s = load_scenario("paper_disturbance_noise").with_overrides(
         noise={"intensity_mmhg2_s": 4.0}, control_period_s=2.0, duration_s=3600)
     rec = simulate(s, "pi").records
-    noise = np.array([r.map_mmhg - r.map_true_mmhg - r.output_disturbance_mmhg for r in rec])
+    noise = np.array([r.map_mmhg - r.map_true_mmhg for r in rec])
     assert noise.std() == pytest.approx(math.sqrt(4.0 / 2.0), rel=0.1)
 
 
