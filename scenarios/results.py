@@ -169,13 +169,19 @@ def read_timeseries(run_dir: str | Path) -> Series:
         reader = csv.reader(f)
         header = next(reader)
         rows = list(reader)
+    text = [name in TEXT_COLUMNS for name in header]
+    parsed: list[list[object]] = []
+    for row in rows:
+        if len(row) != len(header):
+            continue  # a row cut short by a crash
+        try:
+            parsed.append([v if is_text else float(v) for v, is_text in zip(row, text, strict=True)])
+        except ValueError:
+            continue  # a half-written last row
     out: Series = {}
     for i, name in enumerate(header):
-        col = [r[i] for r in rows if len(r) == len(header)]
-        if name in TEXT_COLUMNS:
-            out[name] = np.asarray(col, dtype=object)
-        else:
-            out[name] = np.asarray([float(v) for v in col], dtype=float)
+        col = [r[i] for r in parsed]
+        out[name] = np.asarray(col, dtype=object if text[i] else float)
     return out
 
 
