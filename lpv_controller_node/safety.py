@@ -159,6 +159,8 @@ class SupervisedController:
         self.rate_ml_per_h = 0.0
         self._s = _State()
         self._drained = 0
+        self._manual_rate = 0.0
+        self._resync_pending = False
         self.transitions: list[tuple[float, ControllerMode, str]] = []
 
     def reset(self) -> None:
@@ -167,6 +169,8 @@ class SupervisedController:
         self.rate_ml_per_h = 0.0
         self._s = _State()
         self._drained = 0
+        self._manual_rate = 0.0
+        self._resync_pending = False
         self.transitions = []
 
     @property
@@ -178,6 +182,23 @@ class SupervisedController:
         new = self._s.alarms[self._drained:]
         self._drained = len(self._s.alarms)
         return new
+
+    def request_manual(self, t_s: float, rate_ml_per_h: float, reason: str = "operator") -> None:
+        """Operator takes over: MANUAL at ``rate_ml_per_h`` (clipped to the pump limits)."""
+        if not math.isfinite(rate_ml_per_h):
+            raise ControllerConfigError(f"manual rate_ml_per_h: must be finite, got {rate_ml_per_h!r}")
+        self._manual_rate = min(max(rate_ml_per_h, 0.0), self.law.config.limits.max_rate_ml_per_h)
+        self._set_mode(t_s, ControllerMode.MANUAL, reason)
+
+    def request_auto(self, t_s: float, reason: str = "operator") -> None:
+        """Back to AUTO from MANUAL or STOPPED; the next valid sample re-seeds the law (bumpless)."""
+        if self.mode in (ControllerMode.MANUAL, ControllerMode.STOPPED) and self._s.started:
+            self._resync_pending = True
+            self._set_mode(t_s, ControllerMode.AUTO, reason)
+
+    def request_stop(self, t_s: float, reason: str = "operator") -> None:
+        """STOPPED: no drug until AUTO or MANUAL is requested."""
+        self._set_mode(t_s, ControllerMode.STOPPED, reason)
 
     def _alarm(self, t_s: float, kind: AlarmKind, message: str) -> None:
         self._s.alarms.append(Alarm(t_s, kind, PRIORITY[kind], message))
@@ -229,6 +250,14 @@ class SupervisedController:
         """Supervise one sample stamped ``inp.t_s`` at supervisor time ``now_s`` (default: stamp)."""
         now = inp.t_s if now_s is None else now_s
         s = self._s
+        if self.mode is ControllerMode.MANUAL or (self.mode is ControllerMode.STOPPED
+                                                  and s.started):
+            # Operator modes: the law is not stepped; samples are still checked and tracked.
+            self.rate_ml_per_h = self._manual_rate if self.mode is ControllerMode.MANUAL else 0.0
+            problem = self.check(Sample(inp.t_s, inp.map_mmhg), now)
+            if problem is None:
+                s.last_stamp_s, s.last_good = inp.t_s, Sample(inp.t_s, inp.map_mmhg)
+            return self._current_output(now, inp, valid=problem is None)
         sample = Sample(inp.t_s, inp.map_mmhg)
         problem = self.check(sample, now)
         if problem is not None and problem[0] is AlarmKind.SPIKE:
@@ -250,6 +279,9 @@ class SupervisedController:
                 s.fallback_since_s = None
                 self._set_mode(now, ControllerMode.AUTO, "recovered")
             if self.mode is ControllerMode.AUTO:
+                if self._resync_pending:
+                    self._resync(inp)
+                    self._resync_pending = False
                 out = self.law.step(inp)
                 self.rate_ml_per_h = out.rate_ml_per_h
                 if out.scheduling_clamped:

@@ -122,3 +122,22 @@ def test_random_samples_never_crash_and_stay_within_limits(samples: list[tuple[f
         stamp = k + (dt if math.isfinite(dt) else 0.0) % 3
         out = c.step(ControlInput(stamp, v, 80.0), now_s=float(k))
         assert 0.0 <= out.rate_ml_per_h <= 120.0
+
+
+def test_manual_to_auto_is_bumpless_and_stop_stops() -> None:
+    c = sup()
+    for k in range(5):
+        feed(c, float(k), 75.0)
+    c.request_manual(5.0, 33.0)
+    outs = [feed(c, float(k), 76.0) for k in range(5, 10)]
+    assert all(o.rate_ml_per_h == 33.0 and o.mode is ControllerMode.MANUAL for o in outs)
+    c.request_auto(10.0)
+    first = feed(c, 10.0, 76.0)
+    assert first.mode is ControllerMode.AUTO
+    assert first.rate_ml_per_h == pytest.approx(33.0, abs=1e-9)  # bumpless
+    c.request_stop(11.0)
+    assert feed(c, 11.0, 76.0).rate_ml_per_h == 0.0
+    assert [m for _, m, _ in c.transitions][-3:] == [ControllerMode.MANUAL, ControllerMode.AUTO,
+                                                      ControllerMode.STOPPED]
+    with pytest.raises(ControllerConfigError, match="rate_ml_per_h"):
+        c.request_manual(12.0, math.nan)
