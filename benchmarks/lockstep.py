@@ -1,0 +1,81 @@
+"""Wall time of a one-hour scenario (1 s control period, 3600 lockstep steps): three processes
+over ROS 2 / DDS versus in-process, and their ratio.
+
+    python benchmarks/lockstep.py [--scenario paper_tracking] [--controller pi] [--repeat 1]
+
+The three-process figure is the runner's stepping loop (first step published to last row
+written), printed separately from the total including process start-up and discovery. The
+target is >= 300x real time across processes (one hour in under 12 s).
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from lpv_controller_node.gain_grid import DEFAULT_GAIN_GRID_PATH
+from scenarios.closed_loop import simulate
+from scenarios.harness import RUNNER, run_scenario
+from scenarios.schema import load_scenario
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="paper_tracking")
+    ap.add_argument("--controller", default=None,
+                    help="lpv (default when the shipped gain grid exists) or pi")
+    ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--no-record", action="store_true", help="skip the MCAP recording")
+    args = ap.parse_args(argv)
+    kind = args.controller or ("lpv" if DEFAULT_GAIN_GRID_PATH.exists() else "pi")
+    scenario = load_scenario(args.scenario)
+    if scenario.duration_s != 3600.0 or scenario.control_period_s != 1.0:
+        scenario = scenario.with_overrides(duration_s=3600.0, control_period_s=1.0)
+    sim_s = scenario.duration_s
+    print(f"scenario {scenario.name}, controller {kind}, {scenario.n_steps} steps of "
+          f"{scenario.control_period_s:g} s ({sim_s:g} s simulated)")
+
+    best_inproc = float("inf")
+    for _ in range(args.repeat):
+        t0 = time.perf_counter()
+        res = simulate(scenario, kind)
+        best_inproc = min(best_inproc, time.perf_counter() - t0)
+        assert res.complete
+    print(f"in-process:      {best_inproc:7.2f} s wall  ({sim_s / best_inproc:7.0f}x real time)")
+
+    best_loop = best_total = float("inf")
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(args.repeat):
+            out = Path(tmp) / f"run{i}"
+            t0 = time.perf_counter()
+            result = run_scenario(args.scenario, out, controller=kind, plots=False,
+                                  record=not args.no_record,
+                                  scenario_overrides={"duration_s": 3600.0,
+                                                      "control_period_s": 1.0},
+                                  timeout_s=600)
+            total = time.perf_counter() - t0
+            if not result.ok:
+                print(f"three-process run FAILED: {result.message}", file=sys.stderr)
+                return 1
+            log = result.logs[RUNNER].read_text()
+            m = re.search(r"sim in ([0-9.]+) s wall", log)
+            loop = float(m.group(1)) if m else total
+            best_loop, best_total = min(best_loop, loop), min(best_total, total)
+    print(f"three processes: {best_loop:7.2f} s wall  ({sim_s / best_loop:7.0f}x real time) "
+          f"stepping loop{'' if args.no_record else ', with MCAP recording'}")
+    print(f"                 {best_total:7.2f} s wall  including start-up, discovery, plots off, "
+          "shutdown")
+    print(f"ratio three-process / in-process: {best_loop / best_inproc:.1f}x "
+          f"(stepping loop), {best_total / best_inproc:.1f}x (total)")
+    target = sim_s / 300.0
+    verdict = "meets" if best_loop <= target else "MISSES"
+    print(f"target >= 300x real time (<= {target:.0f} s): {verdict}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,398 @@
+"""What the three ROS 2 processes share: topic names, QoS profiles, message conversions, sim time.
+
+This module (and the node / harness modules) is the only place that imports ``rclpy``; the pure
+cores never do. Everything about the wire lives here so that the topic table in ``docs/ros.md``
+has one source:
+
+=========================  ==============================  ==========================  ==========
+topic (relative)           type                            publisher                   QoS
+=========================  ==============================  ==========================  ==========
+``/clock``                 rosgraph_msgs/Clock             scenario_runner_node        CLOCK
+``scenario/step``          sensor_msgs/JointState          scenario_runner_node        STEP
+``map``                    sensor_msgs/FluidPressure [Pa]  map_patient_node            STEP
+``scheduling``             sensor_msgs/JointState          map_patient_node            STEP
+``patient/truth``          sensor_msgs/JointState          map_patient_node            STEP
+``infusion_rate``          sensor_msgs/JointState          lpv_controller_node         COMMAND
+``controller/status``      diagnostic_msgs/DiagnosticArray lpv_controller_node         STEP
+``patient/info`` ...       diagnostic_msgs/DiagnosticArray each node (readiness)       INFO
+=========================  ==============================  ==========================  ==========
+
+Stamps: step ``k`` is stamped ``t_k = k h`` as an integer number of nanoseconds (``k * h_ns``),
+so matching by stamp is exact; the float ``t_s = k * h`` the cores see is computed from ``k`` the
+same way :func:`scenarios.closed_loop.step` computes it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import glob
+import math
+import os
+import signal
+import sys
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any, Protocol
+
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import FluidPressure, JointState
+
+# 1 mmHg = 133.322387415 Pa (conventional millimetre of mercury), scenarios.units.MMHG_TO_PA.
+MMHG_TO_PA = 133.322387415
+
+# --------------------------------------------------------------------------------------------
+# Node and topic names (relative, so that a namespace ``-r __ns:=/bed2`` makes a bed).
+# --------------------------------------------------------------------------------------------
+PATIENT_NODE = "map_patient_node"
+CONTROLLER_NODE = "lpv_controller_node"
+RUNNER_NODE = "scenario_runner_node"
+
+CLOCK_TOPIC = "/clock"
+STEP_TOPIC = "scenario/step"
+MAP_TOPIC = "map"
+SCHEDULING_TOPIC = "scheduling"
+TRUTH_TOPIC = "patient/truth"
+INFUSION_TOPIC = "infusion_rate"
+CONTROLLER_STATUS_TOPIC = "controller/status"
+PATIENT_INFO_TOPIC = "patient/info"
+CONTROLLER_INFO_TOPIC = "controller/info"
+RUNNER_INFO_TOPIC = "runner/info"
+
+# JointState ``name`` entries (unit-suffixed, so ``echo`` output is self-describing).
+STEP_NAMES = ("reference_mmhg", "output_disturbance_mmhg", "step_index")
+SCHEDULING_NAMES = ("K_mmhg_h_per_ml", "T_s", "tau_s")
+TRUTH_NAMES = ("t_s", "map_true_mmhg", "output_disturbance_mmhg", "K_mmhg_h_per_ml", "T_s", "tau_s")
+INFUSION_NAMES = ("infusion_rate_ml_per_h",)
+
+# --------------------------------------------------------------------------------------------
+# QoS: one profile per kind of topic (docs/ros.md explains each choice).
+# --------------------------------------------------------------------------------------------
+#: Per-step data (inputs, measurements, status): reliable, volatile (no replay to late joiners).
+#: Lockstep keeps at most a few samples in flight, so depth 100 never overflows.
+STEP_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                      history=HistoryPolicy.KEEP_LAST, durability=DurabilityPolicy.VOLATILE)
+#: Commands to the pump: reliable and VOLATILE - a late joiner must never receive an old rate.
+COMMAND_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                         history=HistoryPolicy.KEEP_LAST, durability=DurabilityPolicy.VOLATILE)
+#: /clock: reliable writer so a reliable recorder can match; nodes' time sources read it best
+#: effort, depth 1 (rclpy's TimeSource), which is compatible.
+CLOCK_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                       history=HistoryPolicy.KEEP_LAST, durability=DurabilityPolicy.VOLATILE)
+#: Latched readiness / configuration / final state: the last sample is kept for late joiners.
+INFO_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                      history=HistoryPolicy.KEEP_LAST, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: Recorder and lockstep subscriptions: KEEP_ALL so that nothing is dropped under a burst.
+RECORDER_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                          history=HistoryPolicy.KEEP_ALL, durability=DurabilityPolicy.VOLATILE)
+#: Recorder subscription for the latched topics (receives the retained sample).
+RECORDER_INFO_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                               history=HistoryPolicy.KEEP_LAST,
+                               durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+# --------------------------------------------------------------------------------------------
+# Sim time and stamps.
+# --------------------------------------------------------------------------------------------
+
+
+def period_ns(period_s: float) -> int:
+    """The control period as integer nanoseconds (stamps are ``k * period_ns``)."""
+    return int(round(period_s * 1e9))
+
+
+def time_msg(ns: int) -> Time:
+    """``builtin_interfaces/Time`` for ``ns`` nanoseconds of sim time."""
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def stamp_ns(stamp: Time) -> int:
+    """Integer nanoseconds of a ``builtin_interfaces/Time``."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def clock_msg(ns: int) -> Clock:
+    return Clock(clock=time_msg(ns))
+
+
+# --------------------------------------------------------------------------------------------
+# Conversions (the edge where units change: mmHg <-> Pa).
+# --------------------------------------------------------------------------------------------
+
+
+def mmhg_to_pa_exact(map_mmhg: float) -> float:
+    """Pressure [Pa] for ``map_mmhg`` [mmHg], chosen so that ``pa / MMHG_TO_PA`` gives it back.
+
+    ``(x * c) / c == x`` fails for about 4 % of doubles. Among the doubles next to ``x * c`` we
+    pick one that decodes to ``x`` exactly (one exists whenever the Pa spacing is finer than the
+    mmHg spacing, i.e. below 122.9 mmHg); otherwise the plain product (1 ulp off) is sent. This
+    keeps the cross-process run bit-identical to the in-process one.
+    """
+    pa = map_mmhg * MMHG_TO_PA
+    if not math.isfinite(pa) or pa / MMHG_TO_PA == map_mmhg:
+        return pa
+    lo = hi = pa
+    for _ in range(4):
+        lo = math.nextafter(lo, -math.inf)
+        hi = math.nextafter(hi, math.inf)
+        for cand in (lo, hi):
+            if cand / MMHG_TO_PA == map_mmhg:
+                return cand
+    return pa
+
+
+def pa_to_mmhg(pa: float) -> float:
+    return pa / MMHG_TO_PA
+
+
+def fluid_pressure(ns: int, map_mmhg: float, frame_id: str = "") -> FluidPressure:
+    """Measured MAP as ``sensor_msgs/FluidPressure`` [Pa]; ``variance`` 0 = unknown (REP 145)."""
+    msg = FluidPressure()
+    msg.header.stamp = time_msg(ns)
+    msg.header.frame_id = frame_id
+    msg.fluid_pressure = mmhg_to_pa_exact(map_mmhg)
+    msg.variance = 0.0
+    return msg
+
+
+def joint_state(ns: int, names: Sequence[str], values: Sequence[float]) -> JointState:
+    """A ``sensor_msgs/JointState`` used as a named float64 vector (``name`` / ``position``)."""
+    msg = JointState()
+    msg.header.stamp = time_msg(ns)
+    msg.name = list(names)
+    msg.position = [float(v) for v in values]
+    return msg
+
+
+def named_values(msg: JointState) -> dict[str, float]:
+    """``name -> position`` of a JointState used as a named vector."""
+    return dict(zip(msg.name, msg.position, strict=False))
+
+
+def _kv_text(value: object) -> str:
+    if isinstance(value, float):
+        return repr(value)  # repr round-trips a double exactly
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return str(value)
+
+
+def diagnostic(ns: int, name: str, level: int, message: str,
+               values: Mapping[str, object], hardware_id: str = "") -> DiagnosticArray:
+    """A one-status ``diagnostic_msgs/DiagnosticArray`` (floats written with ``repr``: exact)."""
+    arr = DiagnosticArray()
+    arr.header.stamp = time_msg(ns)
+    status = DiagnosticStatus(level=bytes([level]), name=name, message=message,
+                              hardware_id=hardware_id)
+    status.values = [KeyValue(key=k, value=_kv_text(v)) for k, v in values.items()]
+    arr.status = [status]
+    return arr
+
+
+def diagnostic_values(msg: DiagnosticArray) -> dict[str, str]:
+    """``key -> value`` of the first status of a DiagnosticArray (empty if none)."""
+    if not msg.status:
+        return {}
+    return {kv.key: kv.value for kv in msg.status[0].values}
+
+
+def diagnostic_level(msg: DiagnosticArray) -> int:
+    if not msg.status:
+        return DiagnosticStatus.STALE[0] if isinstance(DiagnosticStatus.STALE, bytes) else 3
+    lvl = msg.status[0].level
+    return lvl[0] if isinstance(lvl, bytes | bytearray) else int(lvl)
+
+
+LEVEL_OK = 0
+LEVEL_WARN = 1
+LEVEL_ERROR = 2
+
+
+def parse_bool(text: str) -> bool:
+    return text.strip().lower() in ("true", "1", "yes")
+
+
+# --------------------------------------------------------------------------------------------
+# Processes and Fast DDS shared memory.
+# --------------------------------------------------------------------------------------------
+
+
+def clean_fastdds_shm(shm_dir: str = "/dev/shm") -> list[str]:
+    """Remove Fast DDS shared-memory segments nobody uses any more (like ``fastdds shm clean``).
+
+    A live participant holds an ``flock`` on each segment's ``*_el`` file; a segment whose lock
+    can be taken belongs to a dead process, and it and its mutex are removed. Returns the
+    removed file names.
+    """
+    removed: list[str] = []
+    for el in glob.glob(os.path.join(shm_dir, "fastrtps_*_el")):
+        try:
+            fd = os.open(el, os.O_RDWR)
+        except OSError:
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            continue  # in use
+        base = el[: -len("_el")]
+        name = os.path.basename(base)
+        for path in (base, el, os.path.join(shm_dir, f"sem.{name}_mutex")):
+            try:
+                os.unlink(path)
+                removed.append(os.path.basename(path))
+            except OSError:
+                pass
+        os.close(fd)
+    # Segments whose lock file is already gone: remove them if no process maps them.
+    orphans = [p for p in glob.glob(os.path.join(shm_dir, "fastrtps_*"))
+               if not p.endswith("_el") and not os.path.exists(p + "_el")]
+    if orphans:
+        mapped = _mapped_shm_names()
+        for base in orphans:
+            name = os.path.basename(base)
+            if name in mapped:
+                continue
+            for path in (base, os.path.join(shm_dir, f"sem.{name}_mutex")):
+                try:
+                    os.unlink(path)
+                    removed.append(os.path.basename(path))
+                except OSError:
+                    pass
+    return removed
+
+
+def _mapped_shm_names() -> set[str]:
+    """Names of /dev/shm files mapped by any process we can inspect."""
+    names: set[str] = set()
+    for maps in glob.glob("/proc/[0-9]*/maps"):
+        try:
+            with open(maps, encoding="utf-8", errors="replace") as f:
+                for line in f:
+                    if "/dev/shm/" in line:
+                        names.add(os.path.basename(line.split()[-1]))
+        except OSError:
+            continue
+    return names
+
+
+def resolve_path(text: str) -> Path:
+    return Path(os.path.expanduser(text)).resolve()
+
+
+# --------------------------------------------------------------------------------------------
+# The spin loop shared by the three console scripts.
+# --------------------------------------------------------------------------------------------
+
+
+class LockstepNode(Protocol):
+    """What :func:`run_node` needs from a node besides ``rclpy.node.Node``."""
+
+    finished: str | None
+    error: str | None
+    exit_on_complete: bool
+
+    def poll(self) -> None: ...
+
+    def get_name(self) -> str: ...
+
+    def destroy_node(self) -> None: ...
+
+
+def _raise_interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
+def run_node(factory: Callable[[], Any], args: list[str] | None = None,
+             on_interrupt: Callable[[Any], int] | None = None, name: str = "") -> int:
+    """Init rclpy, build the node, ``spin_once`` until it is done; return the exit code.
+
+    rclpy's own signal handlers are off: SIGINT / SIGTERM raise :class:`KeyboardInterrupt` in
+    the loop so the node can still publish and flush (``on_interrupt``) before shutting down.
+    Configuration errors print one line and return 2.
+    """
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.signals import SignalHandlerOptions
+
+    from lpv_controller_node.control import ControllerConfigError
+    from lpv_controller_node.gain_grid import GainGridError
+    from map_patient_node.patient import PatientConfigError
+    from scenarios.ros_params import NodeConfigError
+    from scenarios.schema import ScenarioError
+
+    signal.signal(signal.SIGTERM, _raise_interrupt)
+    rclpy.init(args=args if args is not None else sys.argv,
+               signal_handler_options=SignalHandlerOptions.NO)
+    node: Any = None
+    executor: Any = None
+    try:
+        try:
+            node = factory()
+        except (NodeConfigError, ScenarioError, GainGridError, ControllerConfigError,
+                PatientConfigError, OSError) as exc:
+            print(f"{name or _exe_name()}: error: {exc}", file=sys.stderr, flush=True)
+            return 2
+        executor = make_executor()
+        executor.add_node(node)
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+            node.poll()
+            if node.error is not None:
+                return 1
+            if node.finished is not None and node.exit_on_complete:
+                return 0
+        return 0
+    except KeyboardInterrupt:
+        if node is not None and on_interrupt is not None:
+            return on_interrupt(node)
+        return 130
+    except ExternalShutdownException:
+        return 0
+    finally:
+        # tearing down: a second Ctrl-C / SIGTERM must not raise inside rclpy's C++ destructors
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        if executor is not None:
+            with contextlib.suppress(Exception):
+                executor.shutdown(timeout_sec=1.0)
+        if node is not None:
+            with contextlib.suppress(Exception):
+                node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def make_executor() -> Any:
+    """The executor of the spin loops, always driven by ``spin_once`` (signals stay handled).
+
+    rclpy's ``EventsExecutor`` by default: on 2 cores it runs the one-hour lockstep 2.4x faster
+    than ``SingleThreadedExecutor`` (5.5 s vs 13 s), whose per-callback wait-set rebuild in
+    Python dominates. ``MAP_TESTBED_EXECUTOR=single`` selects the classic one.
+    """
+    if os.environ.get("MAP_TESTBED_EXECUTOR", "events") != "single":
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor()
+    from rclpy.executors import SingleThreadedExecutor
+
+    return SingleThreadedExecutor()
+
+
+def _exe_name() -> str:
+    return os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] else "node"
+
+
+def writer_matched(node: Any, publisher: Any, topic: str, required: Sequence[str]) -> bool:
+    """True once ``publisher`` is matched with every reader of ``topic`` the graph shows, and
+    the graph shows a reader from each node in ``required``.
+
+    Counting matches alone is fooled by an extra reader (``map-testbed echo``) that matched
+    before a required peer; the graph alone is fooled by discovery running ahead of matching.
+    """
+    infos = node.get_subscriptions_info_by_topic(node.resolve_topic_name(topic))
+    names = {i.node_name for i in infos}
+    if not set(required) <= names:
+        return False
+    return bool(publisher.get_subscription_count() >= len(infos))

@@ -1,0 +1,23 @@
+"""ROS 2 install layout on top of pyproject.toml (which holds all the metadata).
+
+``ros2 run <package> <executable>`` looks up ``<prefix>/share/ament_index/resource_index/packages/
+<package>`` (ament index marker) and runs ``<prefix>/lib/<package>/<executable>``. These
+data_files put the markers, each package's package.xml and the three executables there.
+"""
+
+from setuptools import setup
+
+_EXECUTABLES = {
+    "map_patient_node": "map_patient_node",
+    "lpv_controller_node": "lpv_controller_node",
+    "scenarios": "scenario_runner_node",
+}
+
+setup(
+    data_files=[
+        *(("share/ament_index/resource_index/packages", [f"{pkg}/resource/{pkg}"])
+          for pkg in _EXECUTABLES),
+        *((f"share/{pkg}", [f"{pkg}/package.xml"]) for pkg in _EXECUTABLES),
+        *((f"lib/{pkg}", [f"scenarios/ros_bin/{exe}"]) for pkg, exe in _EXECUTABLES.items()),
+    ],
+)
