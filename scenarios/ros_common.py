@@ -41,8 +41,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import FluidPressure, JointState
 
-# 1 mmHg = 133.322387415 Pa (conventional millimetre of mercury), scenarios.units.MMHG_TO_PA.
-MMHG_TO_PA = 133.322387415
+from scenarios.units import MMHG_TO_PA, pa_to_mmhg  # noqa: F401  (re-exported for the nodes)
 
 # --------------------------------------------------------------------------------------------
 # Node and topic names (relative, so that a namespace ``-r __ns:=/bed2`` makes a bed).
@@ -141,10 +140,6 @@ def mmhg_to_pa_exact(map_mmhg: float) -> float:
             if cand / MMHG_TO_PA == map_mmhg:
                 return cand
     return pa
-
-
-def pa_to_mmhg(pa: float) -> float:
-    return pa / MMHG_TO_PA
 
 
 def fluid_pressure(ns: int, map_mmhg: float, frame_id: str = "") -> FluidPressure:
