@@ -1,0 +1,54 @@
+"""Synthesis benchmark: build/compile time, re-solve time, ratio, full default synthesis time.
+
+Run: ``python benchmarks/synthesis.py [--skip-full]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+import warnings
+
+from gain_synthesis.config import load_config
+from gain_synthesis.theorem2 import Theorem2Problem, Variant
+
+warnings.filterwarnings("ignore", message="Solution may be inaccurate")
+
+
+def bench(points: int, variant: Variant) -> None:
+    cfg = load_config().with_overrides(**{"grid_points.K": points, "grid_points.T": points})
+    t0 = time.perf_counter()
+    pr = Theorem2Problem(cfg.setup(variant))
+    build = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    pr.solve(113.7, 0.3)
+    first = time.perf_counter() - t0
+    times = []
+    for lam2, lam3 in ((60.0, 0.1), (200.0, 0.0), (90.0, 0.4), (150.0, -0.2), (40.0, 0.2)):
+        t0 = time.perf_counter()
+        pr.solve(lam2, lam3)
+        times.append(time.perf_counter() - t0)
+    med = statistics.median(times)
+    print(f"{variant.value:9s} {points}x{points}: build {build:.2f} s, first compile+solve "
+          f"{first:.2f} s, median re-solve {med:.2f} s, ratio {first / med:.1f}x "
+          f"({pr.n_lmis} LMIs)")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--skip-full", action="store_true")
+    a = ap.parse_args()
+    for points in (3, 5):
+        for v in (Variant.PAPER, Variant.RIGOROUS):
+            bench(points, v)
+    if not a.skip_full:
+        from gain_synthesis.pipeline import run_synthesis
+
+        t0 = time.perf_counter()
+        run = run_synthesis(load_config(), show_progress=False, log=lambda *_: None)
+        print(f"full default synthesis: {time.perf_counter() - t0:.1f} s ({run.status.value})")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,7 @@
+"""``python -m gain_synthesis synthesize|analyze|synthesis-report``."""
+
+import sys
+
+from gain_synthesis.cli import main
+
+sys.exit(main())

@@ -1,0 +1,95 @@
+"""CLI: ``synthesize``, ``analyze`` and ``synthesis-report`` subcommands.
+
+The project CLI (``map-testbed``) calls :func:`add_subcommands`; ``python -m gain_synthesis`` works
+stand-alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+from gain_synthesis.config import DEFAULT_CONFIG_PATH, ConfigError, load_config
+
+
+def _synthesize(args: argparse.Namespace) -> int:
+    from gain_synthesis.pipeline import SynthesisStatus, run_synthesis
+    from lpv_controller_node.gain_grid import save_gain_grid
+
+    try:
+        cfg = load_config(args.config)
+        if args.quick:
+            cfg = cfg.with_overrides(**{"grid_points.K": 3, "grid_points.T": 3,
+                                        "lambda_search.coarse_points": [4, 3],
+                                        "lambda_search.refine_iterations": 2,
+                                        "verification.delays_s": [0.0, 35.0, 70.0]})
+        if args.variant:
+            cfg = cfg.with_overrides(variant=args.variant)
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    run = run_synthesis(cfg, workers=args.workers, show_progress=not args.no_progress,
+                        command=" ".join(sys.argv))
+    digest = save_gain_grid(run.grid, args.out)
+    d = run.grid.design
+    print(f"wrote {args.out} (sha256 {digest[:12]}), variant {d['variant']}, gamma "
+          f"{d['gamma']:.4g} (x_e unit {d['xe_time_unit_s']} s), certificate "
+          f"{run.grid.certificate}, status {run.status.value}, {run.elapsed_s:.1f} s")
+    return 0 if run.status is SynthesisStatus.CERTIFIED else 1
+
+
+def _analyze(args: argparse.Namespace) -> int:
+    from gain_synthesis.analyze_cmd import analyze_grid_file
+
+    try:
+        res = analyze_grid_file(args.gains, args.config, fine=not args.no_fine)
+    except (ConfigError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(res, indent=1, default=str))
+    ok = res.get("design_points", {}).get("outcome") == "certified"
+    return 0 if ok and math.isfinite(float(res["design_points"]["gamma"])) else 1
+
+
+def _report(args: argparse.Namespace) -> int:
+    from gain_synthesis.report import write_report
+
+    path = write_report(Path(args.docs), args.gains, workers=args.workers)
+    print(f"wrote {path}")
+    return 0
+
+
+def add_subcommands(subparsers: Any) -> None:
+    """Add ``synthesize``, ``analyze`` and ``synthesis-report`` to an argparse subparsers object."""
+    p = subparsers.add_parser("synthesize", help="Theorem 2 gain synthesis -> gain-grid file")
+    p.add_argument("--config", default=str(DEFAULT_CONFIG_PATH), help="synthesis YAML config")
+    p.add_argument("--out", required=True, help="output gain-grid JSON")
+    p.add_argument("--workers", type=int, default=None, help="processes for the lambda search")
+    p.add_argument("--quick", action="store_true", help="coarse 3x3 grid, small lambda search")
+    p.add_argument("--variant", choices=["paper", "rigorous"], default=None,
+                   help="variant written to the file (default: from the config)")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_synthesize)
+    a = subparsers.add_parser("analyze", help="Theorem 1 certificate of a gain grid")
+    a.add_argument("--gains", default=None, help="gain-grid file (default: the shipped grid)")
+    a.add_argument("--config", default=None,
+                   help="synthesis config for bounds/weights (default: the file's own config)")
+    a.add_argument("--no-fine", action="store_true", help="skip the fine-grid re-check")
+    a.set_defaults(func=_analyze)
+    r = subparsers.add_parser("synthesis-report", help="regenerate docs/synthesis.md and figures")
+    r.add_argument("--docs", default="docs", help="docs directory")
+    r.add_argument("--gains", default=None, help="gain grid to report (default: shipped)")
+    r.add_argument("--workers", type=int, default=None)
+    r.set_defaults(func=_report)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m gain_synthesis")
+    sub = parser.add_subparsers(dest="command", required=True)
+    add_subcommands(sub)
+    args = parser.parse_args(argv)
+    return int(args.func(args))
