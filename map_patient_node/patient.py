@@ -480,7 +480,7 @@ class Patient:
         return {
             "t_s": self._t,
             "x_mmhg": self._x,
-            "map_true_mmhg": self._config.baseline_map_mmhg + self._x,
+            "map_without_disturbance_mmhg": self._config.baseline_map_mmhg + self._x,
             "K_mmhg_h_per_ml": rho.K_mmhg_h_per_ml,
             "T_s": rho.T_s,
             "tau_s": rho.tau_s,

@@ -4,7 +4,8 @@
 controllers and writes ``DIR/fault_table.md`` and ``DIR/fault_table.json``: fault, expected
 behaviour, observed time to detect (first required alarm after the fault starts), time to
 fallback, time to recover, true-MAP minimum and maximum from the fault start on, samples lost
-(rows expected minus rows written), and whether every criterion passed. Nothing in the table is written by hand.
+(rows expected minus rows written), and whether every criterion passed. Nothing in the table is
+written by hand.
 """
 
 from __future__ import annotations

@@ -15,6 +15,15 @@ CORE_MODULES = [
     "scenarios.results",
     "scenarios.plots",
     "scenarios.report",
+    "scenarios.faults",
+    "scenarios.fault_table",
+    "scenarios.units",
+    "scenarios.cohort",
+    "scenarios.cohort_summary",
+    "scenarios.cohort_cli",
+    "scenarios.reproduction",
+    "gain_synthesis.cli",
+    "gain_synthesis.pipeline",
     "gain_synthesis",
 ]
 
