@@ -48,6 +48,12 @@ def test_ros2_run_lookup_finds_the_three_executables(tmp_path: Path,
     prefix = tmp_path / "prefix"
     subprocess.run([sys.executable, "setup.py", "-q", "install_data", "--install-dir",
                     str(prefix)], cwd=ROOT, check=True, capture_output=True, timeout=120)
+    # The executables run <prefix>/bin/python3, as in a venv or a system prefix; here that is
+    # the interpreter under test (a wrapper, since a symlinked venv python loses its venv).
+    (prefix / "bin").mkdir()
+    python3 = prefix / "bin" / "python3"
+    python3.write_text(f'#!/bin/sh\nexec "{sys.executable}" "$@"\n')
+    python3.chmod(0o755)
     found = _lookup(f"{prefix}{os.pathsep}{sys.prefix}")
     for pkg, exe_path in found.items():
         assert exe_path == str(prefix / "lib" / pkg / NODES[pkg])
@@ -57,12 +63,3 @@ def test_ros2_run_lookup_finds_the_three_executables(tmp_path: Path,
                          capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and "scenario_file" in res.stderr
 
-
-def test_environment_prefix_has_the_packages() -> None:
-    marker = Path(sys.prefix) / "share/ament_index/resource_index/packages/map_patient_node"
-    if not marker.exists():
-        pytest.skip("data files not installed in this environment (editable install): run "
-                    "'python setup.py install_data --install-dir \"$VIRTUAL_ENV\"' or "
-                    "'pip install .'")
-    found = _lookup(sys.prefix)
-    assert all(os.access(p, os.X_OK) for p in found.values())

@@ -21,6 +21,9 @@ from .conftest import write_scenario
 
 pytestmark = pytest.mark.ros
 
+# The console script of the environment under test (CI does not put the venv's bin on PATH).
+MAP_TESTBED = str(Path(sys.executable).parent / "map-testbed")
+
 
 def _assert_matches_simulate(run_dir: Path, scenario_data: dict, kind: str) -> None:
     reference = simulate(parse_scenario(scenario_data), kind)
@@ -146,11 +149,11 @@ def test_killed_node_is_reported(short_scenario: Path, tmp_path: Path) -> None:
 
 def test_cli_run_and_clear_errors(short_scenario: Path, tmp_path: Path) -> None:
     out = tmp_path / "cli"
-    ok = subprocess.run(["map-testbed", "run", str(short_scenario), "--out", str(out),
+    ok = subprocess.run([MAP_TESTBED, "run", str(short_scenario), "--out", str(out),
                          "--controller", "pi", "--duration-s", "40"],
                         capture_output=True, text=True, timeout=120)
     assert ok.returncode == 0, ok.stderr
     assert read_manifest(out)["complete"] is True
-    bad = subprocess.run(["map-testbed", "run", "no_such_scenario", "--out", str(out)],
+    bad = subprocess.run([MAP_TESTBED, "run", "no_such_scenario", "--out", str(out)],
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "no_such_scenario" in bad.stderr
