@@ -169,7 +169,46 @@ def _saturation(requested: float, delivered: float) -> int:
     return 0
 
 
-class LPVController:
+class _IntegratingLaw:
+    """Shared part of the LPV and PI laws: state ``(x_e, u)``, the non-finite guard, limits and
+    anti-windup."""
+
+    kind = ""
+
+    def __init__(self, config: ControllerConfig | None) -> None:
+        self.config = config or ControllerConfig()
+        self.reset()
+
+    def reset(self) -> None:
+        self.x_e_mmhg_s = 0.0
+        self.u_ml_per_h = 0.0
+
+    def step(self, inp: ControlInput) -> ControlOutput:
+        if not math.isfinite(inp.map_mmhg) or not math.isfinite(inp.reference_mmhg):
+            # Never integrate a non-finite sample: hold the last rate.
+            return ControlOutput(inp.t_s, self.u_ml_per_h, ControllerMode.FALLBACK,
+                                 x_e_mmhg_s=self.x_e_mmhg_s, measurement_valid=False)
+        return self._step(inp)
+
+    def _step(self, inp: ControlInput) -> ControlOutput:
+        raise NotImplementedError
+
+    def _finish(self, inp: ControlInput, requested: float, error_mmhg: float, direction: float,
+                u_a: float, clamped: bool = False) -> ControlOutput:
+        """Apply the limits to ``requested``, integrate ``error`` unless that winds up, commit."""
+        cfg = self.config
+        h = cfg.sample_period_s
+        delivered = cfg.limits.apply(requested, self.u_ml_per_h, h)
+        sat = _saturation(requested, delivered)
+        x_e_used = self.x_e_mmhg_s
+        self.x_e_mmhg_s = _integrate(self.x_e_mmhg_s, error_mmhg, h, sat, direction,
+                                     cfg.anti_windup)
+        self.u_ml_per_h = delivered
+        return ControlOutput(inp.t_s, delivered, ControllerMode.AUTO, u_a_ml_per_h=u_a,
+                             x_e_mmhg_s=x_e_used, saturated=sat != 0, scheduling_clamped=clamped)
+
+
+class LPVController(_IntegratingLaw):
     """Gain-scheduled state feedback ``u_a = K(rho) [x, u, x_e]`` (paper eq. (19), ``K = Y U^-1``).
 
     Parameters
@@ -183,25 +222,15 @@ class LPVController:
     kind = "lpv"
 
     def __init__(self, gain_grid: GainGrid, config: ControllerConfig | None = None) -> None:
+        super().__init__(config)
         self.gain_grid = gain_grid
-        self.config = config or ControllerConfig()
         h = self.config.sample_period_s
         lam, om = gain_grid.Lambda_per_s, gain_grid.Omega_per_s
         self._a = math.exp(-lam * h)  # exact ZOH of u' = -Lambda u + Omega u_a
         self._b = om / lam * (1.0 - self._a)
-        self.reset()
 
-    def reset(self) -> None:
-        self.x_e_mmhg_s = 0.0
-        self.u_ml_per_h = 0.0
-
-    def step(self, inp: ControlInput) -> ControlOutput:
+    def _step(self, inp: ControlInput) -> ControlOutput:
         cfg = self.config
-        h = cfg.sample_period_s
-        if not math.isfinite(inp.map_mmhg) or not math.isfinite(inp.reference_mmhg):
-            # Never integrate a non-finite sample: hold the last rate.
-            return ControlOutput(inp.t_s, self.u_ml_per_h, ControllerMode.FALLBACK,
-                                 x_e_mmhg_s=self.x_e_mmhg_s, measurement_valid=False)
         y = inp.map_mmhg - cfg.baseline_map_mmhg
         r = inp.reference_mmhg - cfg.baseline_map_mmhg
         lookup = self.gain_grid.lookup(inp.K_mmhg_h_per_ml, inp.T_s, inp.tau_s)
@@ -209,15 +238,7 @@ class LPVController:
         k_x, k_u, k_xe = float(g[0]), float(g[1]), float(g[2])
         u_a = k_x * y + k_u * self.u_ml_per_h + k_xe * self.x_e_mmhg_s
         requested = self._a * self.u_ml_per_h + self._b * u_a
-        delivered = cfg.limits.apply(requested, self.u_ml_per_h, h)
-        sat = _saturation(requested, delivered)
-        x_e_used = self.x_e_mmhg_s
-        self.x_e_mmhg_s = _integrate(self.x_e_mmhg_s, r - y, h, sat, math.copysign(1.0, k_xe),
-                                     cfg.anti_windup)
-        self.u_ml_per_h = delivered
-        return ControlOutput(inp.t_s, delivered, ControllerMode.AUTO, u_a_ml_per_h=u_a,
-                             x_e_mmhg_s=x_e_used, saturated=sat != 0,
-                             scheduling_clamped=lookup.clamped)
+        return self._finish(inp, requested, r - y, math.copysign(1.0, k_xe), u_a, lookup.clamped)
 
 
 @dataclass(frozen=True)
@@ -255,36 +276,20 @@ class PIGains:
                    ti_s=min(T_s, 4.0 * (tc + tau_s)))
 
 
-class PIController:
+class PIController(_IntegratingLaw):
     """Fixed-gain PI baseline with the same pump limits and anti-windup as the LPV law."""
 
     kind = "pi"
 
     def __init__(self, gains: PIGains | None = None, config: ControllerConfig | None = None) -> None:
         self.gains = gains or PIGains.simc()
-        self.config = config or ControllerConfig()
-        self.reset()
+        super().__init__(config)
 
-    def reset(self) -> None:
-        self.x_e_mmhg_s = 0.0
-        self.u_ml_per_h = 0.0
-
-    def step(self, inp: ControlInput) -> ControlOutput:
-        cfg = self.config
-        h = cfg.sample_period_s
-        if not math.isfinite(inp.map_mmhg) or not math.isfinite(inp.reference_mmhg):
-            return ControlOutput(inp.t_s, self.u_ml_per_h, ControllerMode.FALLBACK,
-                                 x_e_mmhg_s=self.x_e_mmhg_s, measurement_valid=False)
+    def _step(self, inp: ControlInput) -> ControlOutput:
         e = inp.reference_mmhg - inp.map_mmhg
         kp, ti = self.gains.kp_ml_per_h_per_mmhg, self.gains.ti_s
         requested = kp * (e + self.x_e_mmhg_s / ti)
-        delivered = cfg.limits.apply(requested, self.u_ml_per_h, h)
-        sat = _saturation(requested, delivered)
-        x_e_used = self.x_e_mmhg_s
-        self.x_e_mmhg_s = _integrate(self.x_e_mmhg_s, e, h, sat, 1.0, cfg.anti_windup)
-        self.u_ml_per_h = delivered
-        return ControlOutput(inp.t_s, delivered, ControllerMode.AUTO, u_a_ml_per_h=requested,
-                             x_e_mmhg_s=x_e_used, saturated=sat != 0)
+        return self._finish(inp, requested, e, 1.0, requested)
 
 
 @dataclass(frozen=True)

@@ -155,13 +155,8 @@ class SupervisedController:
         self.kind = law.kind
         self.config = law.config
         self.safety = config or SafetyConfig()
-        self.mode = ControllerMode.STOPPED
-        self.rate_ml_per_h = 0.0
-        self._s = _State()
-        self._drained = 0
-        self._manual_rate = 0.0
-        self._resync_pending = False
         self.transitions: list[tuple[float, ControllerMode, str]] = []
+        self.reset()
 
     def reset(self) -> None:
         self.law.reset()

@@ -7,7 +7,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from scenarios.plots import Series, plot_comparison
-from scenarios.results import read_manifest, read_timeseries
+from scenarios.results import format_value, read_manifest, read_timeseries
 
 TABLE_METRICS = (
     ("mean_rise_time_s", "rise [s]"),
@@ -20,14 +20,6 @@ TABLE_METRICS = (
     ("total_drug_ml", "drug [ml]"),
     ("infusion_variability_ml_per_h", "rate var. [ml/h]"),
 )
-
-
-def _fmt(v: object) -> str:
-    if v is None:
-        return "n/r"
-    if isinstance(v, float):
-        return f"{v:.3g}"
-    return str(v)
 
 
 def run_label(manifest: dict[str, object]) -> str:
@@ -46,7 +38,7 @@ def metrics_table(run_dirs: Sequence[Path]) -> str:
         manifest = read_manifest(d)
         mpath = d / "metrics.json"
         metrics = json.loads(mpath.read_text()) if mpath.exists() else {}
-        cells = [_fmt(metrics.get(k)) for k, _ in TABLE_METRICS]
+        cells = [format_value(metrics.get(k), 3, "n/r") for k, _ in TABLE_METRICS]
         lines.append(f"| {run_label(manifest)} `{d.name}` | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

@@ -148,17 +148,18 @@ class ResultWriter:
                          f"{m['gain_grid']['sha256'][:12]})")
         if metrics is not None:
             lines += ["", "| metric | value |", "|---|---|"]
-            lines += [f"| {k} | {_fmt(v)} |" for k, v in metrics.to_dict().items() if k != "steps"]
+            lines += [f"| {k} | {format_value(v)} |" for k, v in metrics.to_dict().items() if k != "steps"]
             lines += ["", "![MAP and infusion](map_infusion.png)", "",
                       "![scheduling](scheduling.png)"]
         (self.out_dir / "summary.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 
-def _fmt(v: object) -> str:
+def format_value(v: object, digits: int = 4, missing: str = "not reached") -> str:
+    """A metric for a Markdown table (``None``, JSON's NaN, shows as ``missing``)."""
     if v is None:
-        return "not reached"
+        return missing
     if isinstance(v, float):
-        return f"{v:.4g}"
+        return f"{v:.{digits}g}"
     return str(v)
 
 
