@@ -35,6 +35,27 @@ def bench(points: int, variant: Variant) -> None:
           f"({pr.n_lmis} LMIs)")
 
 
+def bench_polytopic() -> None:
+    from gain_synthesis.polytopic import PolytopicProblem, theta_region
+
+    cfg = load_config()
+    setup = cfg.setup(Variant.RIGOROUS)
+    t0 = time.perf_counter()
+    pr = PolytopicProblem(setup, theta_region(cfg.box, setup.rate_bounds))
+    build = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    pr.solve(113.7, 0.3)
+    first = time.perf_counter() - t0
+    times = []
+    for lam2, lam3 in ((60.0, 0.1), (200.0, 0.0), (90.0, 0.4), (150.0, -0.2), (40.0, 0.2)):
+        t0 = time.perf_counter()
+        pr.solve(lam2, lam3)
+        times.append(time.perf_counter() - t0)
+    med = statistics.median(times)
+    print(f"polytopic whole box: build {build:.2f} s, first compile+solve {first:.2f} s, median "
+          f"re-solve {med:.2f} s, ratio {first / med:.1f}x ({pr.n_lmis} LMIs)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--skip-full", action="store_true")
@@ -42,6 +63,7 @@ def main() -> None:
     for points in (3, 5):
         for v in (Variant.PAPER, Variant.RIGOROUS):
             bench(points, v)
+    bench_polytopic()
     if not a.skip_full:
         from gain_synthesis.pipeline import run_synthesis
 

@@ -94,10 +94,16 @@ def certify(
 ) -> Certificate:
     """Re-check the returned variables with numpy and find the smallest passing gamma."""
     pts = list(points) if points is not None else None
+    # LMI (19) is affine in gamma^2: M(g2) = M0 + g2 E; build M0 and E once, bisect on stacks
+    lm0, ps = lmi_matrices(setup, v, 0.0, lam2_s, lam3, pts, gain_override)
+    lm1, _ = lmi_matrices(setup, v, 1.0, lam2_s, lam3, pts, gain_override)
+    M0 = np.stack(lm0)
+    E = np.stack(lm1) - M0
+    pmin = min_eig(ps)
+    nl = len(lm0)
 
     def worst(g2: float) -> tuple[float, float, int]:
-        lm, ps = lmi_matrices(setup, v, g2, lam2_s, lam3, pts, gain_override)
-        return max_eig(lm), min_eig(ps), len(lm)
+        return float(np.max(np.linalg.eigvalsh(M0 + g2 * E)[:, -1])), pmin, nl
 
     g_hi = max(v.gamma2, 1e-6)
     e_hi, pmin, nl = worst(g_hi)

@@ -32,6 +32,17 @@ def _synthesize(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    if args.form == "polytopic":
+        from gain_synthesis.whole_box import run_whole_box
+
+        wb = run_whole_box(cfg, command=" ".join(sys.argv))
+        digest = save_gain_grid(wb.grid, args.out)
+        d = wb.grid.design
+        print(f"wrote {args.out} (sha256 {digest[:12]}), polytopic whole-box design, gamma "
+              f"{d['gamma']:.4g} (x_e unit {d['xe_time_unit_s']} s), certificate "
+              f"{wb.grid.certificate}, status {wb.grid.verification['status']}, "
+              f"{wb.elapsed_s:.1f} s")
+        return 0 if wb.ok else 1
     run = run_synthesis(cfg, workers=args.workers, show_progress=not args.no_progress,
                         command=" ".join(sys.argv))
     digest = save_gain_grid(run.grid, args.out)
@@ -58,7 +69,8 @@ def _analyze(args: argparse.Namespace) -> int:
 def _report(args: argparse.Namespace) -> int:
     from gain_synthesis.report import write_report
 
-    path = write_report(Path(args.docs), args.gains, workers=args.workers)
+    path = write_report(Path(args.docs), args.gains, workers=args.workers,
+                        whole_box=args.whole_box, n_patients=args.patients)
     print(f"wrote {path}")
     return 0
 
@@ -72,6 +84,9 @@ def add_subcommands(subparsers: Any) -> None:
     p.add_argument("--quick", action="store_true", help="coarse 3x3 grid, small lambda search")
     p.add_argument("--variant", choices=["paper", "rigorous"], default=None,
                    help="variant written to the file (default: from the config)")
+    p.add_argument("--form", choices=["grid", "polytopic"], default="grid",
+                   help="grid: gridded Theorem 2 (default grid); polytopic: grid-free whole-box "
+                        "design with one robust gain")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_synthesize)
     a = subparsers.add_parser("analyze", help="Theorem 1 certificate of a gain grid")
@@ -84,6 +99,9 @@ def add_subcommands(subparsers: Any) -> None:
     r.add_argument("--docs", default="docs", help="docs directory")
     r.add_argument("--gains", default=None, help="gain grid to report (default: shipped)")
     r.add_argument("--workers", type=int, default=None)
+    r.add_argument("--whole-box", default="lpv_controller_node/data/whole_box_gain_grid.json",
+                   help="whole-box (polytopic) grid reported next to the default grid")
+    r.add_argument("--patients", type=int, default=50, help="cohort size of the rate table")
     r.set_defaults(func=_report)
 
 

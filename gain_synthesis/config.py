@@ -117,6 +117,11 @@ class VerifyM(_M):
     n_freq: int = Field(ge=50, le=100000)
 
 
+class WholeBoxM(_M):
+    theta_region: Literal["trapezoid", "rectangle"] = "trapezoid"
+    interior_points: int = Field(ge=0, le=100000, default=2000)
+
+
 class ConfigM(_M):
     box: BoxM
     grid_points: GridM
@@ -135,6 +140,7 @@ class ConfigM(_M):
     scaling: ScalingM
     implementation: ImplM
     verification: VerifyM
+    whole_box: WholeBoxM = WholeBoxM()
 
 
 @dataclass(frozen=True)

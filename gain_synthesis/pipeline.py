@@ -5,16 +5,18 @@ from __future__ import annotations
 import datetime as _dt
 import enum
 import math
+import multiprocessing as mp
 import platform
 import sys
 import time
 import warnings
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from gain_synthesis.config import SynthesisConfig
+from gain_synthesis.config import SynthesisConfig, parse_config
 from gain_synthesis.model import physical_gamma_lower_bound
 from gain_synthesis.search import PAPER_LAMBDAS, SearchResult, lambda_search
 from gain_synthesis.synthesize import (
@@ -67,44 +69,24 @@ def run_synthesis(cfg: SynthesisConfig, workers: int | None = None, show_progres
     out: dict[str, dict[str, Any]] = {}
     shipped: dict[str, Any] = {}
     c = cfg.constants()
-    for v in variants:
-        s = searches[v]
-        setup = cfg.setup(variant_of(v))
-        ranked = sorted((p for p in s.points if math.isfinite(p.gamma)), key=lambda p: p.gamma)
-        design: DesignResult | None = None
-        problem = Theorem2Problem(setup)  # compiled once, re-solved for each lambda pair
-        for p in ranked[:4]:  # best search points first; the design grid may need another
-            design = solve_design(setup, p.lambda2_s, p.lambda3, problem=problem)
-            if design.certificate.ok:
-                break
-        paper_design = solve_design(setup, *PAPER_LAMBDAS, fallback=False, problem=problem)
-        entry: dict[str, Any] = {"search": search_summary(s)}
-        entry["paper_lambdas_on_design_grid"] = {
-            "outcome": paper_design.certificate.outcome.value,
-            "gamma": _f(paper_design.certificate.gamma), "solver_status": paper_design.solver_status}
-        if design is None or not design.certificate.ok:
-            entry["design"] = {"outcome": "not_certified"}
-            out[v] = entry
+    nw = workers if workers is not None else m.lambda_search.workers
+    tasks = [(cfg.raw, v, searches[v]) for v in variants]
+    if nw > 1 and len(variants) > 1:  # one process per variant (compiles dominate)
+        ctx = mp.get_context("fork")
+        with ProcessPoolExecutor(min(nw, len(variants)), mp_context=ctx) as pool:
+            results = list(pool.map(_design_variant, tasks))
+    else:
+        results = [_design_variant(t) for t in tasks]
+    for v, (entry, ship) in zip(variants, results, strict=True):
+        out[v] = entry
+        if ship is None:
             log(f"[{v}] no certified design")
             continue
-        entry["design"] = {"lambda2_s": design.lambda2_s, "lambda3": design.lambda3,
-                           "gamma_certified": design.certificate.gamma,
-                           "solver_status": design.solver_status, "path": design.path,
-                           "max_lmi_eig": design.certificate.max_lmi_eig,
-                           "min_pos_eig": design.certificate.min_pos_eig,
-                           "n_lmis": design.certificate.n_lmis, "time_s": design.solve_time_s}
-        if m.implementation.reduce_filter_gain:
-            gains = {rho: implementation_gain(k, c.Lambda_per_s, c.Omega_per_s)
-                     for rho, k in design.design_gains.items()}
-        else:
-            gains = dict(design.design_gains)
-        cert = certify_shipped(cfg, setup, gains, design.lambda2_s, design.lambda3)
-        entry["shipped_gain_certificate"] = cert
+        design, _gains, cert, _setup = ship
+        shipped[v] = ship
         log(f"[{v}] lambdas ({design.lambda2_s:.4g}, {design.lambda3:.4g}): design gamma "
             f"{design.certificate.gamma:.4g}; shipped-gain gamma "
             f"{cert['design_points'].get('gamma')}; fine grid {cert['fine_grid'].get('outcome')}")
-        out[v] = entry
-        shipped[v] = (design, gains, cert, setup)
     if m.variant not in shipped:
         raise RuntimeError(f"variant {m.variant!r}: no certified design; see the log")
     design, gains, cert, setup = shipped[m.variant]
@@ -156,7 +138,9 @@ def run_synthesis(cfg: SynthesisConfig, workers: int | None = None, show_progres
                         "design-points": "LMI (19) with the shipped gains passes at every design "
                                          "point and rate vertex",
                         "fine-grid": "also passes on the fine grid with interpolated gains",
-                        "whole-box": "not produced by this pipeline (see docs/synthesis.md)"}}
+                        "whole-box": "not produced by the gridded design; the polytopic "
+                                     "design (synthesize --form polytopic) ships "
+                                     "whole_box_gain_grid.json"}}
     provenance = {"software": _versions(), "command": command,
                   "created_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
                   "config": cfg.raw, "elapsed_s": time.perf_counter() - t0}
@@ -173,3 +157,43 @@ def run_synthesis(cfg: SynthesisConfig, workers: int | None = None, show_progres
 
 def _f(x: float) -> float | str:
     return float(x) if math.isfinite(x) else str(x)
+
+
+def _design_variant(task: tuple[dict[str, Any], str, SearchResult]
+                    ) -> tuple[dict[str, Any], tuple[Any, ...] | None]:
+    """Design, paper-point check and shipped-gain certificate of one variant (worker process)."""
+    warnings.filterwarnings("ignore", message="Solution may be inaccurate")
+    raw, v, s = task
+    cfg = parse_config(raw)
+    m = cfg.model
+    c = cfg.constants()
+    setup = cfg.setup(variant_of(v))
+    ranked = sorted((p for p in s.points if math.isfinite(p.gamma)), key=lambda p: p.gamma)
+    design: DesignResult | None = None
+    problem = Theorem2Problem(setup)  # compiled once, re-solved for each lambda pair
+    for p in ranked[:4]:  # best search points first; the design grid may need another
+        design = solve_design(setup, p.lambda2_s, p.lambda3, problem=problem)
+        if design.certificate.ok:
+            break
+    paper_design = solve_design(setup, *PAPER_LAMBDAS, fallback=False, problem=problem)
+    entry: dict[str, Any] = {"search": search_summary(s)}
+    entry["paper_lambdas_on_design_grid"] = {
+        "outcome": paper_design.certificate.outcome.value,
+        "gamma": _f(paper_design.certificate.gamma), "solver_status": paper_design.solver_status}
+    if design is None or not design.certificate.ok:
+        entry["design"] = {"outcome": "not_certified"}
+        return entry, None
+    entry["design"] = {"lambda2_s": design.lambda2_s, "lambda3": design.lambda3,
+                       "gamma_certified": design.certificate.gamma,
+                       "solver_status": design.solver_status, "path": design.path,
+                       "max_lmi_eig": design.certificate.max_lmi_eig,
+                       "min_pos_eig": design.certificate.min_pos_eig,
+                       "n_lmis": design.certificate.n_lmis, "time_s": design.solve_time_s}
+    if m.implementation.reduce_filter_gain:
+        gains = {rho: implementation_gain(k, c.Lambda_per_s, c.Omega_per_s)
+                 for rho, k in design.design_gains.items()}
+    else:
+        gains = dict(design.design_gains)
+    cert = certify_shipped(cfg, setup, gains, design.lambda2_s, design.lambda3)
+    entry["shipped_gain_certificate"] = cert
+    return entry, (design, gains, cert, setup)

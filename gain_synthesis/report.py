@@ -1,6 +1,7 @@
 """`synthesis-report`: docs/synthesis.md and figures from a gain-grid file's recorded results.
 
-Everything in the report is read from the file (written by ``synthesize``); nothing is typed in.
+Certificates, gamma and checks are read from the gain-grid files (written by ``synthesize``); the
+closed-loop comparison and the cohort exposure table are simulated when the report is generated.
 """
 
 from __future__ import annotations
@@ -48,8 +49,16 @@ def _g(x: Any) -> str:
     return f"{v:.4g}" if math.isfinite(v) else "inf (not certified)"
 
 
-def write_report(docs: Path, gains: str | None = None, workers: int | None = None) -> Path:
-    """Write docs/synthesis.md and docs/figures/synthesis_*.png; return the markdown path."""
+WHOLE_BOX_PATH = "lpv_controller_node/data/whole_box_gain_grid.json"
+
+
+def write_report(docs: Path, gains: str | None = None, workers: int | None = None,
+                 whole_box: str | None = WHOLE_BOX_PATH, n_patients: int = 50) -> Path:
+    """Write docs/synthesis.md and docs/figures/synthesis_*.png; return the markdown path.
+
+    ``whole_box``: the polytopic whole-box grid reported next to the default one (skipped if the
+    file does not exist); ``n_patients``: cohort size of the rate/box exposure table.
+    """
     grid = load_gain_grid(gains)
     d, v = grid.design, grid.verification
     fig_dir = docs / "figures"
@@ -63,14 +72,16 @@ def write_report(docs: Path, gains: str | None = None, workers: int | None = Non
              f"Physical lower bound sqrt(2) psi / K_min = {_g(d['gamma_lower_bound_sqrt2_psi_over_Kmin'])}.",
              "", "## gamma per variant", "",
              "| variant | best (lambda2 s, lambda3) | gamma design gains | gamma shipped gains "
-             "| paper (10.45, -0.55) on search grid | paper point on design grid |",
-             "|---|---|---|---|---|---|"]
+             "| shipped gains on fine grid | paper (10.45, -0.55) on search grid "
+             "| paper point on design grid |",
+             "|---|---|---|---|---|---|---|"]
     for name, e in d["variants"].items():
         des = e.get("design", {})
         sg = e.get("shipped_gain_certificate", {}).get("design_points", {})
         pp = e["search"].get("paper_point") or {}
         lines.append(f"| {name} | ({_g(des.get('lambda2_s'))}, {_g(des.get('lambda3'))}) | "
                      f"{_g(des.get('gamma_certified'))} | {_g(sg.get('gamma'))} | "
+                     f"{e.get('shipped_gain_certificate', {}).get('fine_grid', {}).get('outcome')} | "
                      f"{_g(pp.get('gamma'))} | "
                      f"{e['paper_lambdas_on_design_grid']['outcome']} |")
         png = fig_dir / f"synthesis_lambda_{name}.png"
@@ -81,27 +92,122 @@ def write_report(docs: Path, gains: str | None = None, workers: int | None = Non
     for name in d["variants"]:
         lines.append(f"![{name}](figures/synthesis_lambda_{name}.png)")
     nr = v["numpy_recheck"]
-    cl = v["closed_loop"]
-    lines += ["", "## Certificates of the shipped gains", "",
+    wb = _load_whole_box(whole_box)
+    lines += ["", "## Certificates and where they hold", "",
+              f"Default grid (`{gains or 'default_gain_grid.json'}`, variant {d['variant']}):", "",
               f"- method: {nr['method']} at lambdas ({_g(nr['lambda2_s'])}, {_g(nr['lambda3'])})",
-              f"- design points: {nr['design_points']['outcome']}, gamma "
-              f"{_g(nr['design_points']['gamma'])}, max LMI eigenvalue "
-              f"{_g(nr['design_points'].get('max_lmi_eig'))}",
+              f"- design points ({nr['design_points'].get('n_points')} nodes x rate vertices): "
+              f"{nr['design_points']['outcome']}, gamma {_g(nr['design_points']['gamma'])}, max LMI "
+              f"eigenvalue {_g(nr['design_points'].get('max_lmi_eig'))}",
               f"- fine grid ({nr['fine_grid'].get('points_per_parameter')} per parameter, "
-              f"interpolated gains): {nr['fine_grid'].get('outcome')}",
-              "- whole box: not produced (the polytopic form is not implemented).", "",
-              "## Closed-loop checks (frozen parameters)", "",
-              f"- points: {cl['points']}",
-              f"- continuous-time stable: {cl['continuous_stable']} (worst rightmost root "
-              f"{_g(cl['worst_rightmost_root_per_s'])} 1/s; Chebyshev vs Newton gap "
-              f"{_g(cl['max_root_method_gap_per_s'])})",
-              f"- sampled at {cl['sampled_period_s']} s: stable {cl['sampled_stable']} (worst "
-              f"spectral radius {_g(cl['worst_sampled_spectral_radius'])})",
-              f"- max frozen H-inf norm {_g(cl['max_frozen_hinf'])} vs certified gamma "
-              f"{_g(cl['gamma_certified'])}: below gamma {cl['hinf_below_gamma']}", "",
-              "## Not covered", "",
-              "- cohort parameter rates vs the assumed rate bounds are not computed by this "
-              "report yet.", ""]
+              f"interpolated gains, same P~, S~, U functions): {nr['fine_grid'].get('outcome')}",
+              "- whole box: not certified (gridded design; see the whole-box grid below).", ""]
+    if wb is not None:
+        wd, wv = wb.design, wb.verification
+        wn = wv["numpy_recheck"]
+        tr = wd["theta_region"]
+        verts = ", ".join(f"({a:.4g}, {b:.4g})"
+                          for a, b in tr["vertices_theta1_per_s_theta2_mmhg_h_per_ml_s"])
+        lines += [f"Whole-box grid (`{whole_box}`): certificate **{wb.certificate}**, gamma "
+                  f"**{_g(wd['gamma'])}** (design gain {_g(wd['gamma_design_gains'])}).", "",
+                  f"- form: {wd['theorem']}",
+                  f"- theta region: {tr['kind']} with vertices (theta1 [1/s], theta2 "
+                  f"[mmHg h/(ml s)]) {verts}; "
+                  f"rate box \\|theta1'\\| <= {tr['rate_bounds_theta1_theta2_per_s'][0]:.3g}, "
+                  f"\\|theta2'\\| <= {tr['rate_bounds_theta1_theta2_per_s'][1]:.3g} per s "
+                  f"({tr['rate_bound_derivation']})",
+                  f"- vertices: {wn['vertices']['checked_at']}: {wn['vertices']['outcome']}, gamma "
+                  f"{_g(wn['vertices'].get('gamma'))}, max LMI eigenvalue "
+                  f"{_g(wn['vertices'].get('max_lmi_eig'))}; by convexity this covers the whole "
+                  "(K, T) box, all rates within the bounds and all delays in [0, 70] s",
+                  f"- interior spot check: {wn['interior_spot_check']['outcome']} at "
+                  f"{wn['interior_spot_check'].get('n_points')} random admissible points (max LMI "
+                  f"eigenvalue {_g(wn['interior_spot_check'].get('max_lmi_eig'))})",
+                  f"- lambdas ({_g(wd['lambda2_s'])}, {_g(wd['lambda3'])}); shipped gain "
+                  f"{[round(x, 5) for x in wd['implementation']['shipped_gain']]} (constant on "
+                  f"the box, quasi-static k_u = 0; design gain "
+                  f"{[round(x, 1) for x in wd['implementation']['design_gain']]})", ""]
+        png = fig_dir / "synthesis_lambda_whole_box.png"
+        search = {"evaluated": wd["search"]["design_points"],
+                  "best": {"lambda2_s": wd["design_lambdas"]["lambda2_s"],
+                           "lambda3": wd["design_lambdas"]["lambda3"]}}
+        _heatmap(search, png, "whole box (polytopic): certified gamma")
+        lines += ["![whole box](figures/synthesis_lambda_whole_box.png)", ""]
+    lines += ["## Closed-loop checks (frozen parameters) and frozen H-inf norms vs gamma", "",
+              "| grid | points | continuous stable (worst root 1/s) | sampled 1 s stable (worst "
+              "radius) | max frozen H-inf | certified gamma |", "|---|---|---|---|---|---|"]
+    for name, ver in [("default", v)] + ([("whole box", wb.verification)] if wb else []):
+        c = ver["closed_loop"]
+        lines.append(f"| {name} | {c['points']} | {c['continuous_stable']} "
+                     f"({_g(c['worst_rightmost_root_per_s'])}) | {c['sampled_stable']} "
+                     f"({_g(c['worst_sampled_spectral_radius'])}) | {_g(c['max_frozen_hinf'])} | "
+                     f"{_g(c['gamma_certified'])} (below: {c['hinf_below_gamma']}) |")
+    lines += [""]
+    lines += _simulation_sections(grid, wb, n_patients)
+    lines += ["## Theorem 1 in form (9)", "",
+              "`analyze` certifies given gains with LMI (19) and Y := K U (Theorem 1 with the "
+              "closed loop substituted and the slack structure V2 = lambda2 V, V3 = lambda3 V of "
+              "the proof of Theorem 2). The direct form (9) with free V1, V2, V3 "
+              "(`gain_synthesis.analysis.analyze_gains`, `gain_synthesis.polytopic.analyze_poly9`) "
+              "converges at a single frozen point but Clarabel stops with NumericalError on a 3x3 "
+              "grid and on the 16 polytopic vertex LMIs under the same scaling; SCS returns "
+              "'optimal_inaccurate' answers whose variables fail the numpy re-check (P~ not "
+              "positive definite). The congruence with U is what makes the problem well scaled "
+              "(U absorbs the O(Omega |k|) entries of A + B2 K), so (19) with Y := K U is kept.",
+              ""]
     out = docs / "synthesis.md"
     out.write_text("\n".join(lines), encoding="utf-8")
     return out
+
+
+def _load_whole_box(path: str | None) -> Any:
+    if path is None:
+        return None
+    p = Path(path)
+    return load_gain_grid(p) if p.exists() else None
+
+
+def _simulation_sections(grid: Any, wb: Any, n_patients: int) -> list[str]:
+    """Closed-loop comparison on paper_tracking and the cohort rate/box exposure table."""
+    from gain_synthesis.exposure import cohort_rates, rate_summary, tracking_metrics
+
+    lines = ["## Closed-loop comparison (scenario paper_tracking, simulated now)", "",
+             "`scenarios.closed_loop.simulate(load_scenario('paper_tracking'), ...)`; settling "
+             "to a 2 mmHg band per reference step (70->80, 80->90, 90->85 mmHg).", "",
+             "| controller | IAE [mmHg s] | settling times [s] | time in 5 mmHg band |",
+             "|---|---|---|---|"]
+    runs = [("LPV, default grid", tracking_metrics("lpv", grid))]
+    if wb is not None:
+        runs.append(("LPV, whole-box grid", tracking_metrics("lpv", wb)))
+    runs.append(("PI baseline", tracking_metrics("pi")))
+    for name, m in runs:
+        lines.append(f"| {name} | {m.iae_mmhg_s:.0f} | "
+                     f"{', '.join(_g(s) for s in m.settling_times_s)} | "
+                     f"{m.time_in_band_fraction:.3f} |")
+    rb = grid.design["rate_bounds"]
+    bounds = (float(rb["K_mmhg_h_per_ml_per_s"]), float(rb["T_s_per_s"]),
+              float(rb["tau_s_per_s"]))
+    rows = cohort_rates(n_patients)
+    s = rate_summary(rows, bounds, grid.box)
+    lines += ["", f"## Cohort parameter rates vs the assumed bounds ({s['n_patients']} Table-I "
+              "patients)", "",
+              "Patients 0.. of the cohort drawn with the scenario seed (`patient.kind: cohort`), "
+              "each in the PI closed loop of paper_tracking (a representative infusion profile "
+              "that does not depend on the gains studied here); rates are finite differences of "
+              "the true K, T, tau at the 1 s control period.", "",
+              "| rate | assumed bound | median | 90th pct | max | fraction of patients above |",
+              "|---|---|---|---|---|---|"]
+    labels = {"dK_dt_mmhg_h_per_ml_per_s": "max \\|dK/dt\\| [mmHg h/ml per s]",
+              "dT_dt_s_per_s": "max \\|dT/dt\\| [s/s]",
+              "dtau_dt_s_per_s": "max \\|dtau/dt\\| [s/s]"}
+    for key, r in s["rates"].items():
+        lines.append(f"| {labels[key]} | {r['bound']:.3g} | {r['median']:.3g} | {r['p90']:.3g} "
+                     f"| {r['max']:.3g} | {r['fraction_exceeding']:.2f} |")
+    lb = s["leave_box"]
+    who = ", ".join(f"{k} ({'/'.join(w)})" for k, w in lb["patients"].items())
+    lines += ["", f"Patients leaving the design box during the run: {lb['fraction']:.2f} "
+              f"(by parameter: {lb['by_parameter']}); patients: "
+              f"{who or 'none'}. "
+              "k0 ~ U(0.1, 1) in Table I, so K can start below 0.2 or above 0.8 mmHg h/ml; the "
+              "controller clamps the scheduling point to the box and flags it.", ""]
+    return lines

@@ -124,19 +124,30 @@ def lambda_search(cfg: SynthesisConfig, variants: list[str], show_progress: bool
         # pattern search in (log lambda2, lambda3), all variants in parallel per iteration
         step2 = {v: math.log(l2_axis[1] / l2_axis[0]) / 2 if n2 > 1 else 0.3 for v in variants}
         step3 = {v: (l3_axis[1] - l3_axis[0]) / 2 if n3 > 1 else 0.1 for v in variants}
+        seen: dict[tuple[str, float, float], LambdaPoint] = {
+            (p.variant, round(math.log(p.lambda2_s), 9), round(p.lambda3, 9)): p for p in coarse}
         for _ in range(s.refine_iterations):
             tasks = []
+            cached: list[LambdaPoint] = []
             for v in variants:
                 b = best[v]
                 if not math.isfinite(b.gamma):
                     continue
                 for d2, d3 in ((1, 0), (-1, 0), (0, 1), (0, -1)):
-                    tasks.append((v, b.lambda2_s * math.exp(d2 * step2[v]),
-                                  b.lambda3 + d3 * step3[v]))
-            pts = _run(tasks, pool, bar.update)
+                    t = (v, b.lambda2_s * math.exp(d2 * step2[v]), b.lambda3 + d3 * step3[v])
+                    key = (v, round(math.log(t[1]), 9), round(t[2], 9))
+                    if key in seen:  # evaluated before: reuse, do not re-solve
+                        cached.append(seen[key])
+                    else:
+                        tasks.append(t)
+            bar.update(len(cached))
+            new_pts = _run(tasks, pool, bar.update)
+            for p in new_pts:
+                seen[(p.variant, round(math.log(p.lambda2_s), 9), round(p.lambda3, 9))] = p
+            pts = new_pts + cached
             for v in variants:
                 mine = [p for p in pts if p.variant == v]
-                refined[v] += mine
+                refined[v] += [p for p in new_pts if p.variant == v]
                 cand = min(mine, key=lambda p: p.gamma, default=best[v])
                 if cand.gamma < best[v].gamma:
                     best[v] = cand

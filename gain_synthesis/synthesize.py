@@ -161,7 +161,14 @@ def certify_shipped(cfg: SynthesisConfig, setup: Theorem2Setup, gains: dict[Rho,
     out["path"] = "min-gamma"
     if cert is None or not cert.ok:
         out["path"] = "fixed-gamma-bisection"
-        values, cert = bisect_fixed_gamma(setup, lam2, lam3, fixed_gains=scaled)
+        values, cert = None, None
+        if r.values is not None and math.isfinite(r.values.gamma2) and r.values.gamma2 > 0:
+            # bracket around the solver's (uncertified) gamma first: 7 solves instead of 14
+            g0 = math.sqrt(r.values.gamma2)
+            values, cert = bisect_fixed_gamma(setup, lam2, lam3, gamma_lo=0.95 * g0,
+                                              gamma_hi=4.0 * g0, iters=7, fixed_gains=scaled)
+        if cert is None or not cert.ok:
+            values, cert = bisect_fixed_gamma(setup, lam2, lam3, fixed_gains=scaled)
     if values is None:
         out.update(design_points={"outcome": "solver_failed", "gamma": "inf"},
                    fine_grid={"outcome": "not_run"})

@@ -100,18 +100,19 @@ def rightmost_root(A0: Array, A1: Array, tau_s: float, N: int = 40) -> RootCheck
 
 def hinf_frozen(K_phys: Array, K: float, T: float, tau_s: float, c: ModelConstants,
                 n_freq: int = 3000) -> tuple[float, float]:
-    """Frozen H-infinity norm w -> z by a log frequency sweep; returns (norm, peak frequency)."""
+    """Frozen H-infinity norm w -> z by a log frequency sweep; returns (norm, peak frequency).
+
+    All frequencies are evaluated in one batched solve of ``(jw I - A0 - A1 e^{-jw tau}) X = B1``.
+    """
     A0, A1, B1, Cz = closed_loop(K_phys, K, T, c)
     w = np.concatenate([[0.0], np.logspace(-6, 3, n_freq)])
-    best, wbest = 0.0, 0.0
-    eye = np.eye(3)
-    for wi in w:
-        s = 1j * wi
-        G = Cz @ np.linalg.solve(s * eye - A0 - A1 * np.exp(-s * tau_s), B1)
-        sv = float(np.linalg.svd(G, compute_uv=False)[0])
-        if sv > best:
-            best, wbest = sv, float(wi)
-    return best, wbest
+    s = 1j * w
+    M = s[:, None, None] * np.eye(3) - A0[None] - A1[None] * np.exp(-s * tau_s)[:, None, None]
+    X = np.linalg.solve(M, np.broadcast_to(B1.astype(complex), (len(w), *B1.shape)))
+    G = Cz[None] @ X
+    sv = np.linalg.svd(G, compute_uv=False)[:, 0]
+    i = int(np.argmax(sv))
+    return float(sv[i]), float(w[i])
 
 
 def sampled_matrix(K_phys: Array, K: float, T: float, tau_s: float, h: float,

@@ -18,10 +18,12 @@ xe_time_unit_s: 1.0                   # x_e in mmHg s (the gain-file convention)
 variant: paper                        # variant written to the output file: paper | rigorous
 report_variants: [paper, rigorous]    # variants synthesized and reported
 lambda_search:
-  lambda2_s: [3.0, 700.0]             # log-spaced coarse axis [s]
+  lambda2_s: [12.0, 800.0]            # log-spaced coarse axis [s]; below ~15 s nothing is
+                                      # feasible (needs |lambda3| < lambda2 / tau_n)
   lambda3: [-0.6, 0.6]
-  coarse_points: [7, 6]               # (lambda2, lambda3)
-  refine_iterations: 5                # pattern-search halvings around the best coarse point
+  coarse_points: [5, 5]               # (lambda2, lambda3)
+  refine_iterations: 4                # pattern-search steps around the best coarse point
+                                      # (already-evaluated points are reused, not re-solved)
   search_grid_points: 3               # design-grid points per parameter used during the search
   include_paper_point: true           # also evaluate (10.45, -0.55)
   workers: 2
@@ -40,3 +42,6 @@ verification:
   fine_grid_points: 9                 # per parameter, for the fine-grid re-check
   chebyshev_nodes: 40
   n_freq: 400
+whole_box:                            # polytopic form (synthesize --form polytopic)
+  theta_region: trapezoid             # exact image of the (K, T) box in (1/T, K/T) | rectangle
+  interior_points: 2000               # random admissible (K, T, K', T') re-checked

@@ -1,0 +1,448 @@
+"""Grid-free (polytopic) form of Theorem 2: LMI (19) affine in theta, imposed at vertices only.
+
+The design model (21) is affine in ``theta = (theta1, theta2) = (1/T, K/T)``:
+``A = [[-theta1, 0, 0], [0, -Lambda, 0], [-1, 0, 0]]`` and ``A_tau = [[0, theta2, 0], 0, 0]``
+(B1, B2, C1, D12 constant). With decision variables
+
+* ``P~(theta) = P0 + sigma1 P1 + sigma2 P2`` affine in theta (``sigma = (theta - c) / h``, the
+  normalized coordinates of the theta region, same function class),
+* ``S~, U, Q~, R~`` and ``Y`` constant (one robust gain ``K = Y U^-1``, exactly the gain the
+  controller applies everywhere: multilinear interpolation of a constant table is that constant),
+
+every block of (19) is affine in ``theta`` (terms ``A(theta) U``, ``A_tau(theta) U``) and affine
+in ``theta'`` (``dP~/dt = sigma1' P1 + sigma2' P2`` does not depend on theta). The LMI is then
+affine jointly in ``(theta, theta')``, so by convexity it holds on the product of the convex hull
+of the theta vertices and the theta-rate box whenever it holds at the product vertices. With
+constant U the congruence step of the proof of Theorem 2 is exact (``U^T dP/dt U = dP~/dt``), and
+S~ is constant as the ``x(t - tau) = x(t - tau_n) + mu X^-1 u1`` step needs: the certificate is
+rigorous on the whole box ``K x T x tau`` (tau enters only through tau_n, mu and nu_tau).
+
+Theta region (:func:`theta_region`): the map ``(K, T) -> (1/T, K/T)`` sends the box
+``[K_lo, K_hi] x [T_lo, T_hi]`` onto the quadrilateral ``{theta1 in [1/T_hi, 1/T_lo],
+K_lo theta1 <= theta2 <= K_hi theta1}`` (a trapezoid whose vertices are the images of the four box
+corners; it is convex, so it *is* the image, not only a superset). ``kind="rectangle"`` uses the
+bounding rectangle instead (a superset, more conservative).
+
+Theta-rate box (:func:`theta_rate_bounds`): ``theta1' = -T'/T^2`` and
+``theta2' = K'/T - K T'/T^2``. Over the box and ``|K'| <= nu_K``, ``|T'| <= nu_T``:
+``|theta1'| <= nu_T / T_lo^2`` and, by the triangle inequality,
+``|theta2'| <= nu_K / T_lo + K_hi nu_T / T_lo^2`` (both terms are largest at K = K_hi, T = T_lo,
+and the signs of K' and T' are independent, so both bounds are attained). The set of attainable
+``theta'`` at a fixed (K, T) is a parallelogram inside this rectangle; using the rectangle for all
+theta is a (convex) superset of the attainable (theta, theta') pairs, hence sufficient.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import cvxpy as cp
+import numpy as np
+
+from gain_synthesis.certify import CertOutcome, max_eig, min_eig
+from gain_synthesis.lmi import assemble_numpy, fill_lower, lmi19_blocks
+from gain_synthesis.model import N_STATE, DesignMatrices, design_matrices, scale_matrices
+from gain_synthesis.theorem2 import SolveOutcome, Theorem2Setup, _status_outcome
+
+n = N_STATE
+Theta = tuple[float, float]
+RegionKind = Literal["trapezoid", "rectangle"]
+
+
+def theta_of(K_mmhg_h_per_ml: float, T_s: float) -> Theta:
+    """theta = (1/T [1/s], K/T [mmHg h/(ml s)]) of the design model (21)."""
+    return (1.0 / T_s, K_mmhg_h_per_ml / T_s)
+
+
+def rho_of(theta: Theta) -> tuple[float, float]:
+    """Inverse of :func:`theta_of`: (K [mmHg h/ml], T [s])."""
+    return (theta[1] / theta[0], 1.0 / theta[0])
+
+
+def theta_dot_of(K: float, T: float, K_dot: float, T_dot: float) -> Theta:
+    """Chain rule: theta1' = -T'/T^2, theta2' = K'/T - K T'/T^2 [per s]."""
+    return (-T_dot / T**2, K_dot / T - K * T_dot / T**2)
+
+
+def theta_rate_bounds(box: tuple[tuple[float, float], ...],
+                      rates: tuple[float, ...]) -> Theta:
+    """Bounds (|theta1'|_max, |theta2'|_max) over the box for |K'| <= rates[0], |T'| <= rates[1].
+
+    ``|theta1'| <= nu_T / T_lo^2``; ``|theta2'| <= nu_K / T_lo + K_hi nu_T / T_lo^2`` (see the
+    module docstring; both are attained at K = K_hi, T = T_lo with suitable signs of K', T').
+    """
+    (_k_lo, k_hi), (t_lo, _t_hi) = box[0], box[1]
+    nu_K, nu_T = float(rates[0]), float(rates[1])
+    if t_lo <= 0:
+        raise ValueError(f"box.T_s: lower bound must be positive, got {t_lo}")
+    return (nu_T / t_lo**2, nu_K / t_lo + k_hi * nu_T / t_lo**2)
+
+
+@dataclass(frozen=True)
+class ThetaRegion:
+    """Theta polytope (vertices), its normalization and the theta-rate box.
+
+    ``vertices`` in physical theta [1/s, mmHg h/(ml s)]; ``center``/``half_range`` of the bounding
+    rectangle define sigma = (theta - center) / half_range; ``rate_bounds`` [per s^2 units].
+    """
+
+    kind: str
+    vertices: tuple[Theta, ...]
+    center: Theta
+    half_range: Theta
+    rate_bounds: Theta
+
+    def sigma(self, theta: Theta) -> Theta:
+        return ((theta[0] - self.center[0]) / self.half_range[0],
+                (theta[1] - self.center[1]) / self.half_range[1])
+
+    def rate_vertices(self) -> list[Theta]:
+        b1, b2 = self.rate_bounds
+        return [(s1 * b1, s2 * b2) for s1, s2 in itertools.product((-1.0, 1.0), repeat=2)]
+
+
+def theta_region(box: tuple[tuple[float, float], ...], rates: tuple[float, ...],
+                 kind: RegionKind = "trapezoid") -> ThetaRegion:
+    """Theta region containing the image of the (K, T) box (exact image for ``trapezoid``)."""
+    (k_lo, k_hi), (t_lo, t_hi) = box[0], box[1]
+    corners = [theta_of(K, T) for K in (k_lo, k_hi) for T in (t_lo, t_hi)]
+    th1 = (1.0 / t_hi, 1.0 / t_lo)
+    th2 = (k_lo / t_hi, k_hi / t_lo)
+    if kind == "trapezoid":
+        verts = tuple(corners)
+    elif kind == "rectangle":
+        verts = tuple((a, b) for a in th1 for b in th2)
+    else:
+        raise ValueError(f"whole_box.theta_region: unknown kind {kind!r}")
+    center = (0.5 * (th1[0] + th1[1]), 0.5 * (th2[0] + th2[1]))
+    half = (0.5 * (th1[1] - th1[0]), 0.5 * (th2[1] - th2[0]))
+    return ThetaRegion(kind, verts, center, half, theta_rate_bounds(box, rates))
+
+
+def matrices_at_theta(setup: Theorem2Setup, theta: Theta) -> DesignMatrices:
+    """Scaled matrices of (21) at theta (K = theta2/theta1, T = 1/theta1; affine in theta)."""
+    K, T = rho_of(theta)
+    return scale_matrices(design_matrices(K, T, setup.constants), setup.scaling)
+
+
+@dataclass(frozen=True)
+class PolyValues:
+    """Solver values (scaled coordinates): P~ = P0 + sigma1 P1 + sigma2 P2; the rest constant."""
+
+    P: tuple[np.ndarray, np.ndarray, np.ndarray]
+    S: np.ndarray
+    U: np.ndarray
+    Y: np.ndarray
+    Q: np.ndarray
+    R: np.ndarray
+    gamma2: float
+
+    def P_at(self, sig: Theta) -> np.ndarray:
+        return self.P[0] + sig[0] * self.P[1] + sig[1] * self.P[2]
+
+
+@dataclass(frozen=True)
+class PolyResult:
+    outcome: SolveOutcome
+    status: str
+    values: PolyValues | None
+    solve_time_s: float
+    lam2_s: float
+    lam3: float
+    margin: float = math.nan  # fixed-gamma problem only
+
+
+class PolytopicProblem:
+    """LMI (19) at the (theta vertex, rate vertex) pairs; DPP in (lambda2, lambda3).
+
+    ``fixed_gain`` (scaled, 1 x 3): analysis of a given constant gain, Y := K U (Theorem 1 with
+    the closed loop substituted and the slack structure of the proof of Theorem 2).
+    ``fixed_gamma``: max-margin feasibility at a given gamma^2 (a Parameter): maximize t with
+    LMI (19) <= -t I and P~, S~, Q~, R~ >= t I (the fallback when the min-gamma answer is
+    inaccurate and fails the numpy re-check).
+    """
+
+    def __init__(self, setup: Theorem2Setup, region: ThetaRegion,
+                 fixed_gain: np.ndarray | None = None, fixed_gamma: bool = False) -> None:
+        self.setup, self.region = setup, region
+        self.fixed_gain = None if fixed_gain is None else np.asarray(fixed_gain).reshape(1, n)
+        self.lam2 = cp.Parameter(name="lambda2_scaled", value=1.0)
+        self.lam3 = cp.Parameter(name="lambda3", value=0.0)
+        self.P = [cp.Variable((n, n), symmetric=True, name=f"P{i}") for i in range(3)]
+        self.S = cp.Variable((n, n), symmetric=True, name="S")
+        self.U = cp.Variable((n, n), name="U")
+        self.Yv = cp.Variable((1, n), name="Y")
+        self.Q = cp.Variable((n, n), symmetric=True, name="Q")
+        self.R = cp.Variable((n, n), symmetric=True, name="R")
+        self.fixed_gamma = fixed_gamma
+        self.g: cp.Parameter | cp.Variable
+        self.t: cp.Variable | None = None
+        eps: Any
+        if fixed_gamma:
+            self.g = cp.Parameter(nonneg=True, name="gamma2_scaled", value=1.0)
+            self.t = cp.Variable(name="margin")
+            eps = self.t
+        else:
+            self.g = cp.Variable(nonneg=True, name="gamma2_scaled")
+            eps = setup.margin
+        Y: Any = self.Yv if self.fixed_gain is None else self.fixed_gain @ self.U
+        gs = setup.scaling.gamma2_scale
+        cons: list[cp.Constraint] = []
+        for theta in region.vertices:
+            m = matrices_at_theta(setup, theta)
+            sig = region.sigma(theta)
+            Pt = self.P[0] + sig[0] * self.P[1] + sig[1] * self.P[2]
+            for rd in region.rate_vertices():
+                Pdot = _pdot(self.P, rd, region, setup)
+                blocks = lmi19_blocks(m, Pt, Pdot, self.S, self.Q, self.R, self.U, Y, gs * self.g,
+                                      self.lam2, self.lam3, setup.tau_n, setup.mu, setup.F)
+                M = cp.bmat(fill_lower(blocks))
+                cons.append(0.5 * (M + M.T) << -eps * np.eye(M.shape[0]))
+            cons.append(Pt >> eps * np.eye(n))
+        cons += [self.S >> eps * np.eye(n), self.Q >> eps * np.eye(n), self.R >> eps * np.eye(n)]
+        if self.t is not None:
+            cons.append(self.t <= 1.0)
+            self.problem = cp.Problem(cp.Maximize(self.t), cons)
+        else:
+            self.problem = cp.Problem(cp.Minimize(self.g), cons)
+        self.n_lmis = len(region.vertices) * len(region.rate_vertices())
+
+    def is_dpp(self) -> bool:
+        return bool(self.problem.is_dcp(dpp=True))  # type: ignore[call-arg]
+
+    def solve(self, lam2_s: float, lam3: float, gamma2: float | None = None) -> PolyResult:
+        """Solve at (lambda2 [s], lambda3); the fixed-gamma problem needs ``gamma2``."""
+        self.lam2.value = lam2_s / self.setup.scaling.time_scale_s
+        self.lam3.value = lam3
+        if isinstance(self.g, cp.Parameter):
+            if gamma2 is None:
+                raise ValueError("gamma2: required for the fixed-gamma problem")
+            self.g.value = gamma2 / self.setup.scaling.gamma2_scale
+        t0 = time.perf_counter()
+        try:
+            self.problem.solve(solver=self.setup.solver)
+            status, outcome = str(self.problem.status), _status_outcome(self.problem.status)
+        except cp.error.SolverError as exc:
+            status, outcome = f"solver_error: {exc}"[:200], SolveOutcome.SOLVER_ERROR
+        dt = time.perf_counter() - t0
+        vals = None
+        ok = outcome not in (SolveOutcome.INFEASIBLE, SolveOutcome.SOLVER_ERROR)
+        if self.t is not None:
+            ok = ok and self.t.value is not None and float(self.t.value) > 0
+        if ok and self.g.value is not None \
+                and self.U.value is not None:
+            Y = (np.array(self.Yv.value) if self.fixed_gain is None
+                 else self.fixed_gain @ np.array(self.U.value))
+            vals = PolyValues(tuple(np.array(p.value) for p in self.P),  # type: ignore[arg-type]
+                              np.array(self.S.value), np.array(self.U.value), Y,
+                              np.array(self.Q.value), np.array(self.R.value),
+                              float(self.g.value) * self.setup.scaling.gamma2_scale)
+        margin = float(self.t.value) if self.t is not None and self.t.value is not None else math.nan
+        return PolyResult(outcome, status, vals, dt, lam2_s, lam3, margin)
+
+
+def _pdot(P: Any, rd: Theta, region: ThetaRegion, setup: Theorem2Setup) -> Any:
+    """dP~/dt' (scaled time) = ts (theta1'/h1 P1 + theta2'/h2 P2); theta' in physical 1/s units."""
+    ts = setup.scaling.time_scale_s
+    return (ts * rd[0] / region.half_range[0]) * P[1] + (ts * rd[1] / region.half_range[1]) * P[2]
+
+
+# --- numpy certificate -----------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class PolyCertificate:
+    """Numpy re-check at (theta, theta') pairs; gamma = smallest passing gamma (inf if none)."""
+
+    outcome: CertOutcome
+    gamma: float
+    max_lmi_eig: float
+    min_pos_eig: float
+    n_lmis: int
+    where: str
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return self.outcome is CertOutcome.CERTIFIED
+
+
+def lmi_at(setup: Theorem2Setup, region: ThetaRegion, v: PolyValues, gamma2: float,
+           lam2_s: float, lam3: float, theta: Theta, theta_dot: Theta,
+           gain_scaled: np.ndarray | None = None) -> np.ndarray:
+    """LMI (19) matrix (numpy) at one (theta, theta') with the solver's functions P~, S~, U, Y."""
+    m = matrices_at_theta(setup, theta)
+    Y = v.Y if gain_scaled is None else np.asarray(gain_scaled).reshape(1, n) @ v.U
+    blocks = lmi19_blocks(m, v.P_at(region.sigma(theta)), _pdot(v.P, theta_dot, region, setup),
+                          v.S, v.Q, v.R, v.U, Y, gamma2, lam2_s / setup.scaling.time_scale_s, lam3,
+                          setup.tau_n, setup.mu, setup.F)
+    return assemble_numpy(blocks)
+
+
+def vertex_pairs(region: ThetaRegion) -> list[tuple[Theta, Theta]]:
+    return [(t, r) for t in region.vertices for r in region.rate_vertices()]
+
+
+def certify_poly(setup: Theorem2Setup, region: ThetaRegion, v: PolyValues, lam2_s: float,
+                 lam3: float, pairs: list[tuple[Theta, Theta]] | None = None,
+                 gain_scaled: np.ndarray | None = None, where: str = "vertices",
+                 tol: float = 1e-10, bisect_iters: int = 40) -> PolyCertificate:
+    """Smallest gamma for which LMI (19) holds at every pair (default: all vertex pairs).
+
+    Positivity: P~ at the theta of every pair (at the vertices this covers the region by
+    convexity), S~, Q~, R~.
+    """
+    prs = pairs if pairs is not None else vertex_pairs(region)
+    pos = [v.S, v.Q, v.R] + [v.P_at(region.sigma(t)) for t in {p[0] for p in prs}]
+    pmin = min_eig(pos)
+
+    # LMI (19) is affine in gamma^2: M(g2) = M0 + g2 E (built once, bisected on stacks)
+    M0 = np.stack([lmi_at(setup, region, v, 0.0, lam2_s, lam3, t, r, gain_scaled) for t, r in prs])
+    E = np.stack([lmi_at(setup, region, v, 1.0, lam2_s, lam3, t, r, gain_scaled)
+                  for t, r in prs]) - M0
+
+    def worst(g2: float) -> float:
+        return float(np.max(np.linalg.eigvalsh(M0 + g2 * E)[:, -1]))
+
+    g_hi = max(v.gamma2, 1e-6)
+    e_hi = worst(g_hi)
+    if pmin <= tol:
+        return PolyCertificate(CertOutcome.NOT_POSITIVE, math.inf, e_hi, pmin, len(prs), where)
+    k = 0
+    while e_hi >= -tol and k < 8:
+        g_hi *= 10.0
+        e_hi = worst(g_hi)
+        k += 1
+    if e_hi >= -tol:
+        return PolyCertificate(CertOutcome.LMI_VIOLATED, math.inf, e_hi, pmin, len(prs), where)
+    lo, hi = 0.0, g_hi
+    for _ in range(bisect_iters):
+        mid = 0.5 * (lo + hi)
+        if worst(mid) < -tol:
+            hi = mid
+        else:
+            lo = mid
+        if hi - lo <= 1e-6 * hi:
+            break
+    return PolyCertificate(CertOutcome.CERTIFIED, math.sqrt(hi), worst(hi), pmin, len(prs), where)
+
+
+def random_interior_pairs(box: tuple[tuple[float, float], ...], rates: tuple[float, ...],
+                          n_points: int, seed: int = 0) -> list[tuple[Theta, Theta]]:
+    """(theta, theta') of random admissible (K, T, K', T') in the box and rate box."""
+    rng = np.random.default_rng(seed)
+    (k_lo, k_hi), (t_lo, t_hi) = box[0], box[1]
+    out = []
+    for _ in range(n_points):
+        K, T = rng.uniform(k_lo, k_hi), rng.uniform(t_lo, t_hi)
+        Kd, Td = rng.uniform(-rates[0], rates[0]), rng.uniform(-rates[1], rates[1])
+        out.append((theta_of(K, T), theta_dot_of(K, T, Kd, Td)))
+    return out
+
+
+def check_points(setup: Theorem2Setup, region: ThetaRegion, v: PolyValues, gamma: float,
+                 lam2_s: float, lam3: float, pairs: list[tuple[Theta, Theta]],
+                 gain_scaled: np.ndarray | None = None) -> tuple[float, float]:
+    """(max LMI eigenvalue, min eigenvalue of P~) at ``pairs`` for a given gamma."""
+    g2 = gamma * gamma
+    lm = max_eig([lmi_at(setup, region, v, g2, lam2_s, lam3, t, r, gain_scaled) for t, r in pairs])
+    pm = min_eig([v.P_at(region.sigma(t)) for t, _ in pairs])
+    return lm, pm
+
+
+# --- Theorem 1, LMI (9), polytopic form (analysis of a constant gain) ------------------------------
+
+@dataclass(frozen=True)
+class Poly9Result:
+    """Theorem 1 (9) certificate of a constant gain on the whole box (numpy re-checked)."""
+
+    outcome: CertOutcome
+    gamma: float
+    solver_status: str
+    solver_gamma: float
+    max_lmi_eig: float
+    min_pos_eig: float
+    n_lmis: int
+    solve_time_s: float
+
+
+def analyze_poly9(setup: Theorem2Setup, region: ThetaRegion, gain_scaled: np.ndarray,
+                  tol: float = 1e-10) -> Poly9Result:
+    """LMI (9) with A_cl = A(theta) + B2 K at the vertex pairs; P affine in theta, S, Q, R, V1-V3
+    constant (so (9) is affine in (theta, theta')), gamma by numpy bisection."""
+    from gain_synthesis.lmi import lmi9_blocks
+
+    K = np.asarray(gain_scaled).reshape(1, n)
+    P = [cp.Variable((n, n), symmetric=True) for _ in range(3)]
+    S, Q, R = (cp.Variable((n, n), symmetric=True) for _ in range(3))
+    V = [cp.Variable((n, n)) for _ in range(3)]
+    g = cp.Variable(nonneg=True)
+    eps, gs = setup.margin, setup.scaling.gamma2_scale
+    cons: list[cp.Constraint] = [X >> eps * np.eye(n) for X in (S, Q, R)]
+
+    def blocks(Pc: Any, Sv: Any, Qv: Any, Rv: Any, Vv: Any, g2: Any, theta: Theta,
+               rd: Theta) -> list[list[Any]]:
+        sig = region.sigma(theta)
+        Pt = Pc[0] + sig[0] * Pc[1] + sig[1] * Pc[2]
+        return lmi9_blocks(matrices_at_theta(setup, theta), K, Pt, _pdot(Pc, rd, region, setup),
+                           Sv, Qv, Rv, Vv[0], Vv[1], Vv[2], g2, setup.tau_n, setup.mu, setup.F)
+
+    for theta, rd in vertex_pairs(region):
+        M = cp.bmat(fill_lower(blocks(P, S, Q, R, V, gs * g, theta, rd)))
+        cons.append(0.5 * (M + M.T) << -eps * np.eye(M.shape[0]))
+    for theta in region.vertices:
+        sig = region.sigma(theta)
+        cons.append(P[0] + sig[0] * P[1] + sig[1] * P[2] >> eps * np.eye(n))
+    prob = cp.Problem(cp.Minimize(g), cons)
+    t0 = time.perf_counter()
+    try:
+        prob.solve(solver=setup.solver)
+        status = str(prob.status)
+    except cp.error.SolverError as exc:
+        status = f"solver_error: {exc}"[:200]
+    dt = time.perf_counter() - t0
+    nl = len(vertex_pairs(region))
+    if g.value is None or any(x.value is None for x in [*P, S, Q, R, *V]):
+        return Poly9Result(CertOutcome.LMI_VIOLATED, math.inf, status, math.nan, math.nan,
+                           math.nan, nl, dt)
+    Pn = [np.array(x.value) for x in P]
+    Sn, Qn, Rn = (np.array(x.value) for x in (S, Q, R))
+    Vn = [np.array(x.value) for x in V]
+    pos = [Sn, Qn, Rn] + [Pn[0] + region.sigma(t)[0] * Pn[1] + region.sigma(t)[1] * Pn[2]
+                          for t in region.vertices]
+    pmin = min_eig(pos)
+    M0 = np.stack([assemble_numpy(blocks(Pn, Sn, Qn, Rn, Vn, 0.0, t, r))
+                   for t, r in vertex_pairs(region)])
+    E = np.stack([assemble_numpy(blocks(Pn, Sn, Qn, Rn, Vn, 1.0, t, r))
+                  for t, r in vertex_pairs(region)]) - M0
+
+    def worst(g2: float) -> float:
+        return float(np.max(np.linalg.eigvalsh(M0 + g2 * E)[:, -1]))
+
+    g_solver = float(g.value) * gs
+    hi = max(g_solver, 1e-6)
+    e = worst(hi)
+    if pmin <= tol:
+        return Poly9Result(CertOutcome.NOT_POSITIVE, math.inf, status, math.sqrt(g_solver), e,
+                           pmin, nl, dt)
+    k = 0
+    while e >= -tol and k < 8:
+        hi, k = hi * 10.0, k + 1
+        e = worst(hi)
+    if e >= -tol:
+        return Poly9Result(CertOutcome.LMI_VIOLATED, math.inf, status, math.sqrt(g_solver), e,
+                           pmin, nl, dt)
+    lo = 0.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if worst(mid) < -tol:
+            hi = mid
+        else:
+            lo = mid
+        if hi - lo <= 1e-6 * hi:
+            break
+    return Poly9Result(CertOutcome.CERTIFIED, math.sqrt(hi), status, math.sqrt(g_solver),
+                       worst(hi), pmin, nl, dt)
