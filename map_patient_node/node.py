@@ -6,7 +6,20 @@ timer):
 
 1. on ``scenario/step`` stamped ``t_k``: :func:`scenarios.closed_loop.measure`, then publish
    ``map`` (FluidPressure, Pa), ``scheduling`` (the estimate) and ``patient/truth``, stamped t_k;
-3. on ``infusion_rate`` stamped ``t_k``: :func:`scenarios.closed_loop.actuate` to ``t_{k+1}``.
+3. on ``infusion_rate`` stamped ``t_k`` (or on ``scenario/command_timeout`` for ``t_k``: the
+   runner gave up waiting for the controller): the pump's policy (:mod:`scenarios.pump`: limits,
+   stale-command rejection, watchdog), then :func:`scenarios.closed_loop.actuate` to ``t_{k+1}``
+   and ``pump/status`` (commanded and delivered rate, pump state, pump alarms, active faults).
+
+The node also hosts the scenario's in-process faults (:class:`scenarios.faults.FaultInjector`)
+exactly where :func:`scenarios.closed_loop.step` applies them: the scheduling estimate and the
+monitor's sample before publishing, the pump fault between the pump's decision and the plant.
+
+Who may command the pump: a command is applied only if its ``header.frame_id`` is the commander
+token the controller announced in its latched ``controller/info``; and each step the graph is
+checked for publishers of ``infusion_rate`` other than ``lpv_controller_node`` in this namespace.
+Either finding raises ``intruder_publisher`` (docs/safety.md explains what this does and does not
+protect against).
 
 Messages are buffered by stamp, never used in arrival order. Configuration: the scenario file
 plus parameter overrides (``scenarios.ros_params.PATIENT_PARAMS``).
@@ -25,6 +38,8 @@ from sensor_msgs.msg import FluidPressure, JointState
 
 from scenarios import closed_loop
 from scenarios import ros_common as rc
+from scenarios.faults import FaultInjector
+from scenarios.pump import Pump, PumpPolicy
 from scenarios.ros_params import PATIENT_PARAMS, declare, declare_scenario, reject_changes
 
 
@@ -43,10 +58,17 @@ class PatientNode(Node):
         self.patient = closed_loop.build_patient(self.scenario)
         self.h_s = self.scenario.control_period_s
         self.h_ns = rc.period_ns(self.h_s)
+        in_process = [f for f in self.scenario.faults if not f.process_level]
+        self.faults = FaultInjector(in_process, self.h_s) if in_process else None
+        self.pump = Pump(PumpPolicy.from_spec(self.scenario.pump))
         self.k = 0
         self.measured = False  # step k measured, waiting for its rate
         self.steps: dict[int, JointState] = {}
         self.rates: dict[int, JointState] = {}
+        self.timeouts: set[int] = set()
+        self.commander_token = ""
+        self.n_stale = 0
+        self.n_intruder_msgs = 0
         self.finished: str | None = None
         self.error: str | None = None
         self._ready = False
@@ -56,6 +78,12 @@ class PatientNode(Node):
         self.pub_truth = self.create_publisher(JointState, rc.TRUTH_TOPIC, rc.STEP_QOS)
         self.pub_info = self.create_publisher(DiagnosticArray, rc.PATIENT_INFO_TOPIC,
                                               rc.INFO_QOS)
+        self.pub_pump = self.create_publisher(DiagnosticArray, rc.PUMP_STATUS_TOPIC, rc.STEP_QOS)
+        self.pub_alarm = self.create_publisher(DiagnosticArray, rc.ALARMS_TOPIC, rc.EVENT_QOS)
+        self.sub_timeout = self.create_subscription(JointState, rc.COMMAND_TIMEOUT_TOPIC,
+                                                    self._on_timeout, rc.RECORDER_QOS)
+        self.sub_ctrl_info = self.create_subscription(DiagnosticArray, rc.CONTROLLER_INFO_TOPIC,
+                                                      self._on_controller_info, rc.INFO_QOS)
         self.sub_step = self.create_subscription(JointState, rc.STEP_TOPIC, self._on_step,
                                                  rc.RECORDER_QOS)
         self.sub_rate = self.create_subscription(JointState, rc.INFUSION_TOPIC, self._on_rate,
@@ -71,13 +99,16 @@ class PatientNode(Node):
         both = (rc.CONTROLLER_NODE, rc.RUNNER_NODE)
         for pub, topic, peers in ((self.pub_map, rc.MAP_TOPIC, both),
                                   (self.pub_sched, rc.SCHEDULING_TOPIC, both),
-                                  (self.pub_truth, rc.TRUTH_TOPIC, (rc.RUNNER_NODE,))):
+                                  (self.pub_truth, rc.TRUTH_TOPIC, (rc.RUNNER_NODE,)),
+                                  (self.pub_pump, rc.PUMP_STATUS_TOPIC, both)):
             if not rc.writer_matched(self, pub, topic, peers):
                 missing.append(f"'{topic}' readers ({', '.join(peers)})")
         if self.sub_step.get_publisher_count() < 1:
             missing.append(f"'{rc.STEP_TOPIC}' writer (runner)")
         if self.sub_rate.get_publisher_count() < 1:
             missing.append(f"'{rc.INFUSION_TOPIC}' writer (controller)")
+        if not self.commander_token:
+            missing.append(f"commander token ('{rc.CONTROLLER_INFO_TOPIC}')")
         return missing
 
     def poll(self) -> None:
@@ -95,6 +126,7 @@ class PatientNode(Node):
             "seed": sc.seed,
             "control_period_s": sc.control_period_s,
             "n_steps_done": self.k,
+            "commander_token": self.commander_token,
             "scenario_json": sc.model_dump_json(),
         }))
 
@@ -105,10 +137,33 @@ class PatientNode(Node):
             self.steps[ns] = msg
             self._progress()
 
+    def _on_controller_info(self, msg: DiagnosticArray) -> None:
+        token = rc.diagnostic_values(msg).get("commander_token", "")
+        if token and token != self.commander_token:
+            if self.commander_token:
+                self.get_logger().warn(f"new commander token from {rc.CONTROLLER_NODE} "
+                                       "(controller restarted)")
+            self.commander_token = token
+
     def _on_rate(self, msg: JointState) -> None:
         ns = rc.stamp_ns(msg.header.stamp)
-        if ns >= self.k * self.h_ns:
+        t_s = self.k * self.h_s
+        if msg.header.frame_id != self.commander_token or not self.commander_token:
+            self.n_intruder_msgs += 1
+            self.pump.intruder(t_s, f"sender frame_id {msg.header.frame_id!r}")
+            return
+        current = self.k * self.h_ns
+        if ns > current or (ns == current and ns not in self.timeouts):
             self.rates[ns] = msg
+            self._progress()
+        else:  # for a step already actuated (e.g. after a command timeout): never applied
+            self.n_stale += 1
+            self.pump.stale_command(t_s, rc.stamp_to_s(ns, self.h_s, self.h_ns))
+
+    def _on_timeout(self, msg: JointState) -> None:
+        ns = rc.stamp_ns(msg.header.stamp)
+        if ns >= self.k * self.h_ns:
+            self.timeouts.add(ns)
             self._progress()
 
     def _progress(self) -> None:
@@ -122,23 +177,77 @@ class PatientNode(Node):
                 self.measured = True
             else:
                 rate = self.rates.pop(ns, None)
-                if rate is None:
+                if rate is None and ns not in self.timeouts:
                     return
-                values = rc.named_values(rate)
-                closed_loop.actuate(self.patient, values["infusion_rate_ml_per_h"], self.h_s)
+                self.timeouts.discard(ns)
+                command = None if rate is None else rc.named_values(rate).get(
+                    "infusion_rate_ml_per_h", float("nan"))
+                self._actuate(ns, command)
                 self.k += 1
                 self.measured = False
+
+    def _check_commanders(self, t_s: float) -> None:
+        """Graph check: every publisher of the command topic must be our controller."""
+        ns_ = self.get_namespace()
+        present = False
+        for info in self.get_publishers_info_by_topic(self.resolve_topic_name(rc.INFUSION_TOPIC)):
+            if info.node_name == rc.CONTROLLER_NODE and info.node_namespace == ns_:
+                continue
+            present = True
+            gid = bytes(info.endpoint_gid).hex()
+            name = info.node_name if "UNKNOWN" not in info.node_name else "(name not yet known)"
+            who = f"{info.node_namespace.rstrip('/')}/{name} (gid {gid[:16]})".replace(
+                "_NODE_NAMESPACE_UNKNOWN_", "")
+            if self.pump.intruder(t_s, who, key=gid):
+                self.get_logger().error(f"intruder on '{rc.INFUSION_TOPIC}': {who}")
+        self.pump.intruder_present = present
+
+    def _actuate(self, ns: int, command: float | None) -> None:
+        """Step part 3: the pump's decision, the injected pump fault, the plant, pump/status."""
+        t_s = self.k * self.h_s  # same as closed_loop.step
+        self._check_commanders(t_s)
+        decision = self.pump.step(t_s, command)
+        delivered = (self.faults.pump(t_s, decision.rate_ml_per_h) if self.faults is not None
+                     else decision.rate_ml_per_h)
+        closed_loop.actuate(self.patient, delivered, self.h_s)
+        kinds = "|".join(a.kind.value for a in decision.alarms)
+        self.pub_pump.publish(rc.diagnostic(
+            ns, "pump", rc.LEVEL_OK if not decision.alarms else rc.LEVEL_WARN,
+            decision.state.value, {
+                "state": decision.state.value,
+                "commanded_ml_per_h": decision.commanded_ml_per_h,
+                "rate_ml_per_h": decision.rate_ml_per_h,
+                "delivered_ml_per_h": delivered,
+                "alarms": kinds,
+                "faults": "|".join(f.kind for f in self.scenario.faults if f.active(t_s)),
+                "stale_commands": self.n_stale,
+                "intruder_messages": self.n_intruder_msgs,
+            }))
+        for a in decision.alarms:
+            self.pub_alarm.publish(rc.alarm_msg(ns, "pump", a.kind.value, a.priority,
+                                                a.message, a.t_s))
+            text = f"t = {a.t_s:g} s: {a.kind.value}: {a.message}"
+            if a.priority == "high":
+                self.get_logger().error(text)
+            else:
+                self.get_logger().warn(text)
 
     def _measure(self, ns: int, step: JointState) -> None:
         t_s = self.k * self.h_s  # same as closed_loop.step
         meas, rho_hat = closed_loop.measure(self.patient, self.scenario, t_s)
+        stamp_ns, map_seen = ns, meas.map_mmhg
+        if self.faults is not None:  # the same calls, in the same order, as closed_loop.step
+            rho_hat = self.faults.scheduling(t_s, rho_hat)
+            stamp_s, map_seen = self.faults.sensor(t_s, meas.map_mmhg)
+            stamp_ns = rc.s_to_stamp(stamp_s, self.h_s, self.h_ns)
         sent = rc.named_values(step).get("output_disturbance_mmhg", math.nan)
         if sent != meas.output_disturbance_mmhg:
             self._fail(f"step {self.k}: the runner's output disturbance {sent!r} mmHg differs "
                        f"from this patient's scenario ({meas.output_disturbance_mmhg!r} mmHg): "
                        "nodes were started with different scenarios")
             return
-        self.pub_map.publish(rc.fluid_pressure(ns, meas.map_mmhg))
+        frame = "" if stamp_ns == ns else f"{rc.RESENT_PREFIX}{ns}"
+        self.pub_map.publish(rc.fluid_pressure(stamp_ns, map_seen, frame_id=frame))
         self.pub_sched.publish(rc.joint_state(
             ns, rc.SCHEDULING_NAMES, (rho_hat.K_mmhg_h_per_ml, rho_hat.T_s, rho_hat.tau_s)))
         self.pub_truth.publish(rc.joint_state(

@@ -85,9 +85,12 @@ def _cmd_report(args: argparse.Namespace) -> int:
 def _cmd_faults(args: argparse.Namespace) -> int:
     from scenarios.fault_table import run_fault_table
 
-    outcomes = run_fault_table(args.out)
+    outcomes = run_fault_table(args.out, ros=args.ros,
+                               progress=lambda what: print(f"... {what}", file=sys.stderr,
+                                                           flush=True))
     for o in outcomes:
         print(f"{'PASS' if o.passed else 'FAIL'}  {o.scenario:<26} {o.controller:<4} "
+              f"{o.path:<10} "
               f"detect {o.time_to_detect_s:6.1f} s  fallback {o.time_to_fallback_s:6.1f} s  "
               f"MAP {o.map_true_min_mmhg:5.1f}-{o.map_true_max_mmhg:5.1f} mmHg")
     print(f"{Path(args.out) / 'fault_table.md'}")
@@ -124,9 +127,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("faults", help="run every fault scenario and write the fault table",
                        description="Run scenarios/faults/*.yaml with each of their controllers "
-                                   "in-process, judge each against its expect block, and write "
+                                   "(in-process; process-level faults across three ROS 2 "
+                                   "processes), judge each against its expect block, and write "
                                    "OUT/fault_table.md and OUT/fault_table.json.")
     p.add_argument("--out", default="fault_results", help="output folder (default: fault_results)")
+    p.add_argument("--ros", action="store_true",
+                   help="run every fault scenario across three ROS 2 processes (process-level "
+                        "faults always run that way)")
     p.set_defaults(func=_cmd_faults)
 
     for name in _PLUGINS:

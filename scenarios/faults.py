@@ -12,13 +12,19 @@ from __future__ import annotations
 import math
 
 from map_patient_node.patient import SchedulingParameters
-from scenarios.schema import FaultSpec
+from scenarios.schema import FaultSpec, ScenarioError
 
 
 class FaultInjector:
     """Applies a scenario's faults; with no faults every method is the identity."""
 
     def __init__(self, faults: list[FaultSpec], period_s: float) -> None:
+        process = sorted({f.kind for f in faults if f.process_level})
+        if process:
+            raise ScenarioError(
+                f"fault {', '.join(repr(k) for k in process)}: a process-level fault needs the "
+                "three-process run (map-testbed run / map-testbed faults), not the in-process "
+                "loop")
         self.faults = list(faults)
         self.period_s = period_s
         self._last_sample: tuple[float, float] | None = None

@@ -12,6 +12,12 @@ never share one) and ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``. The nodes are 
 their output goes to ``OUT/logs/<node>.log``. :meth:`Harness.close` (also on exceptions and on
 test failure, via ``with``) stops every child - SIGINT, then SIGTERM, then SIGKILL - and removes
 the Fast DDS shared-memory segments the dead processes left behind.
+
+Process-level faults (``controller_restart``, ``intruder_publisher``): the harness starts a
+fourth process, :mod:`scenarios.fault_agent`, which follows ``/clock``, kills the controller or
+publishes as an intruder at the scenario's times, and asks the harness (``OUT/logs/fault_events``)
+to start the controller again; the runner then gets ``command_grace_s`` (default 0.3 s) so that
+steps go on while the controller is gone and the pump's watchdog decides.
 """
 
 from __future__ import annotations
@@ -36,8 +42,9 @@ PATIENT = "map_patient_node"
 CONTROLLER = "lpv_controller_node"
 RUNNER = "scenario_runner_node"
 NODES = (PATIENT, CONTROLLER, RUNNER)
+AGENT = "fault_agent"
 MODULES = {PATIENT: "map_patient_node.node", CONTROLLER: "lpv_controller_node.node",
-           RUNNER: "scenarios.runner_node"}
+           RUNNER: "scenarios.runner_node", AGENT: "scenarios.fault_agent"}
 _SCENARIO_PARAMS = {PATIENT: ros_params.PATIENT_PARAMS, CONTROLLER: ros_params.CONTROLLER_PARAMS,
                     RUNNER: ros_params.RUNNER_PARAMS}
 _LOCK_DIR = Path(os.environ.get("MAP_TESTBED_LOCK_DIR", "/tmp/map_testbed_domains"))
@@ -138,7 +145,8 @@ class Harness:
                  domain_id: int | None = None, real_time_factor: float = 0.0,
                  watchdog_timeout_s: float = 10.0, ready_timeout_s: float = 60.0,
                  record: bool = True, plots: bool = True,
-                 extra_env: dict[str, str] | None = None) -> None:
+                 extra_env: dict[str, str] | None = None,
+                 command_grace_s: float | None = None) -> None:
         self.out_dir = Path(out_dir).resolve()
         self.log_dir = self.out_dir / "logs"
         base = load_scenario(scenario)
@@ -148,11 +156,15 @@ class Harness:
         self.controller = controller or self.scenario.controllers[0]
         self.node_params = node_params or {}
         self.namespace = namespace
+        self.process_faults = [f for f in self.scenario.faults if f.process_level]
+        if command_grace_s is None:
+            command_grace_s = 0.3 if self.process_faults else 0.0
         self.runner_params: dict[str, Any] = {
             "out_dir": str(self.out_dir), "control_law": self.controller,
             "real_time_factor": float(real_time_factor),
             "watchdog_timeout_s": float(watchdog_timeout_s),
-            "ready_timeout_s": float(ready_timeout_s), "record": record, "plots": plots}
+            "ready_timeout_s": float(ready_timeout_s), "record": record, "plots": plots,
+            "command_grace_s": float(command_grace_s)}
         # An explicit domain id is the caller's (e.g. two beds sharing one domain); otherwise
         # reserve a free one for the life of this harness.
         self._lock = DomainLock() if domain_id is None else None
@@ -169,6 +181,10 @@ class Harness:
         self._log_files: list[IO[bytes]] = []
         self._t0 = 0.0
         self._scenario_file = self.log_dir / "scenario.yaml"
+        self.events_file = self.log_dir / "fault_events"
+        self.events: list[str] = []
+        self.restarts = 0
+        self._files: dict[str, Path] = {}
 
     # --- parameters -------------------------------------------------------------------
     def params_for(self, node: str) -> dict[str, Any]:
@@ -209,18 +225,55 @@ class Harness:
         return cmd
 
     # --- processes --------------------------------------------------------------------
+    def _spawn(self, node: str, params_file: Path, log_name: str) -> None:
+        log_path = self.log_dir / f"{log_name}.log"
+        f = log_path.open("wb")
+        self._log_files.append(f)
+        self.logs[node] = log_path
+        self.procs[node] = subprocess.Popen(
+            self.command(node, params_file), stdout=f, stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL, env=self.env, start_new_session=True)
+
     def start(self) -> Harness:
-        files = self.write_params()
+        files = self._files = self.write_params()
         self._t0 = time.monotonic()
-        for node in (PATIENT, CONTROLLER, RUNNER):
-            log_path = self.log_dir / f"{node}.log"
-            f = log_path.open("wb")
-            self._log_files.append(f)
-            self.logs[node] = log_path
-            self.procs[node] = subprocess.Popen(
-                self.command(node, files[node]), stdout=f, stderr=subprocess.STDOUT,
-                stdin=subprocess.DEVNULL, env=self.env, start_new_session=True)
+        for node in (PATIENT, CONTROLLER):
+            self._spawn(node, files[node], node)
+        if self.process_faults:
+            self.events_file.write_text("", encoding="utf-8")
+            agent_params = self.log_dir / f"{AGENT}.params.yaml"
+            agent_params.write_text(yaml.safe_dump(ros_params.params_yaml(AGENT, {
+                "scenario_file": str(self._scenario_file),
+                "controller_pid": self.procs[CONTROLLER].pid,
+                "events_file": str(self.events_file)})), encoding="utf-8")
+            self._spawn(AGENT, agent_params, AGENT)
+        self._spawn(RUNNER, files[RUNNER], RUNNER)
         return self
+
+    def _poll_events(self) -> None:
+        """Act on the fault agent's events (restart the controller it killed)."""
+        if not self.process_faults:
+            return
+        try:
+            lines = self.events_file.read_text(encoding="utf-8").splitlines()
+        except OSError:
+            return
+        for line in lines[len(self.events):]:
+            self.events.append(line)
+            if line.startswith("restart"):
+                old = self.procs[CONTROLLER]
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    old.wait(2.0)
+                self.restarts += 1
+                self._spawn(CONTROLLER, self._files[CONTROLLER],
+                            f"{CONTROLLER}.restart{self.restarts}")
+
+    def _expected_exit(self, node: str) -> bool:
+        """The controller was killed on purpose (controller_restart) and not restarted yet."""
+        if node != CONTROLLER:
+            return False
+        n_restart = sum(f.kind == "controller_restart" for f in self.process_faults)
+        return self.restarts < n_restart and self.procs[CONTROLLER].poll() == -signal.SIGKILL
 
     def kill(self, node: str, sig: int = signal.SIGKILL) -> None:
         """Send ``sig`` to one node (fault injection in tests)."""
@@ -240,9 +293,10 @@ class Harness:
         dead_since = 0.0
         grace = float(self.runner_params["watchdog_timeout_s"]) + 5.0
         while runner.poll() is None:
+            self._poll_events()
             for node in (PATIENT, CONTROLLER):
                 code = self.procs[node].poll()
-                if code not in (None, 0) and dead_node is None:
+                if code not in (None, 0) and dead_node is None and not self._expected_exit(node):
                     dead_node, dead_since = (node, code), time.monotonic()
             # a configuration error (exit 2) cannot recover: stop at once; otherwise let the
             # runner's watchdog name the silent node first
@@ -271,7 +325,7 @@ class Harness:
         return self._result(code or 1, "", dead_node)
 
     def _result(self, code: int, message: str, dead: tuple[str, int] | None) -> RunResult:
-        codes = {n: p.poll() for n, p in self.procs.items()}
+        codes = {n: p.poll() for n, p in self.procs.items() if n != AGENT}
         parts = [message] if message else []
         if dead is not None:
             why = _tail_error(self.logs[dead[0]]) if dead[1] > 0 else ""
@@ -282,6 +336,8 @@ class Harness:
             parts.append(runner_err)
         for node in (PATIENT, CONTROLLER):
             c = codes.get(node)
+            if node == CONTROLLER and self._expected_exit(node):
+                continue
             if c not in (None, 0) and (dead is None or dead[0] != node):
                 parts.append(f"{node}: {_describe_exit(c)}: {_tail_error(self.logs[node])}")
         return RunResult(code, self.out_dir, "; ".join(parts), codes, dict(self.logs),

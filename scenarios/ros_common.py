@@ -14,6 +14,11 @@ topic (relative)           type                            publisher            
 ``patient/truth``          sensor_msgs/JointState          map_patient_node            STEP
 ``infusion_rate``          sensor_msgs/JointState          lpv_controller_node         COMMAND
 ``controller/status``      diagnostic_msgs/DiagnosticArray lpv_controller_node         STEP
+``controller/mode``        diagnostic_msgs/DiagnosticArray lpv_controller_node         EVENT
+``controller/operator``    diagnostic_msgs/KeyValue        operator (any)              COMMAND
+``pump/status``            diagnostic_msgs/DiagnosticArray map_patient_node (pump)     STEP
+``alarms``                 diagnostic_msgs/DiagnosticArray controller and pump         EVENT
+``scenario/command_timeout`` sensor_msgs/JointState        scenario_runner_node        STEP
 ``patient/info`` ...       diagnostic_msgs/DiagnosticArray each node (readiness)       INFO
 =========================  ==============================  ==========================  ==========
 
@@ -60,6 +65,11 @@ CONTROLLER_STATUS_TOPIC = "controller/status"
 PATIENT_INFO_TOPIC = "patient/info"
 CONTROLLER_INFO_TOPIC = "controller/info"
 RUNNER_INFO_TOPIC = "runner/info"
+CONTROLLER_MODE_TOPIC = "controller/mode"
+OPERATOR_TOPIC = "controller/operator"
+PUMP_STATUS_TOPIC = "pump/status"
+ALARMS_TOPIC = "alarms"
+COMMAND_TIMEOUT_TOPIC = "scenario/command_timeout"
 
 # JointState ``name`` entries (unit-suffixed, so ``echo`` output is self-describing).
 STEP_NAMES = ("reference_mmhg", "output_disturbance_mmhg", "step_index")
@@ -84,6 +94,11 @@ CLOCK_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
 #: Latched readiness / configuration / final state: the last sample is kept for late joiners.
 INFO_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                       history=HistoryPolicy.KEEP_LAST, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: Events (mode transitions with their reason, alarms): latched with history, so a late joiner
+#: (an operator console, a restarted recorder) gets the last 200 events, not just the last one.
+EVENT_QOS = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE,
+                       history=HistoryPolicy.KEEP_LAST,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
 #: Recorder and lockstep subscriptions: KEEP_ALL so that nothing is dropped under a burst.
 RECORDER_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                           history=HistoryPolicy.KEEP_ALL, durability=DurabilityPolicy.VOLATILE)
@@ -92,9 +107,16 @@ RECORDER_INFO_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                                history=HistoryPolicy.KEEP_LAST,
                                durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
+LEVEL_OK = 0
+LEVEL_WARN = 1
+LEVEL_ERROR = 2
+
 # --------------------------------------------------------------------------------------------
 # Sim time and stamps.
 # --------------------------------------------------------------------------------------------
+
+
+MAX_STAMP_NS = 2**31 * 1_000_000_000
 
 
 def period_ns(period_s: float) -> int:
@@ -103,7 +125,13 @@ def period_ns(period_s: float) -> int:
 
 
 def time_msg(ns: int) -> Time:
-    """``builtin_interfaces/Time`` for ``ns`` nanoseconds of sim time."""
+    """``builtin_interfaces/Time`` for ``ns`` nanoseconds of sim time.
+
+    ``sec`` is an int32 on the wire: a stamp outside [0, 2**31 s) would wrap silently, so it is
+    refused (ValueError).
+    """
+    if not 0 <= ns < MAX_STAMP_NS:
+        raise ValueError(f"stamp {ns} ns outside [0, 2**31 s)")
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
@@ -125,9 +153,13 @@ def mmhg_to_pa_exact(map_mmhg: float) -> float:
     """Pressure [Pa] for ``map_mmhg`` [mmHg], chosen so that ``pa / MMHG_TO_PA`` gives it back.
 
     ``(x * c) / c == x`` fails for about 4 % of doubles. Among the doubles next to ``x * c`` we
-    pick one that decodes to ``x`` exactly (one exists whenever the Pa spacing is finer than the
-    mmHg spacing, i.e. below 122.9 mmHg); otherwise the plain product (1 ulp off) is sent. This
-    keeps the cross-process run bit-identical to the in-process one.
+    pick one that decodes to ``x`` exactly. One exists whenever the Pa spacing is finer than the
+    mmHg spacing, i.e. when the mantissa of ``x`` (``x / 2**floor(log2 x)``) is below
+    ``2**8 / c`` = 1.9202: every MAP in [64, 122.9) mmHg and most elsewhere, but *not* always
+    in the bands [122.9, 128), [61.4, 64), [30.7, 32), ... mmHg, where about half of the values
+    get the plain product (1 ulp off after decoding; tests/ros/test_conversions.py). Samples in
+    [64, 122.9) mmHg - all the controller integrates in the shipped scenarios - are therefore
+    bit-identical across processes; a spike artifact above that is off by at most 1 ulp.
     """
     pa = map_mmhg * MMHG_TO_PA
     if not math.isfinite(pa) or pa / MMHG_TO_PA == map_mmhg:
@@ -150,6 +182,47 @@ def fluid_pressure(ns: int, map_mmhg: float, frame_id: str = "") -> FluidPressur
     msg.fluid_pressure = mmhg_to_pa_exact(map_mmhg)
     msg.variance = 0.0
     return msg
+
+
+#: ``header.frame_id`` of a MAP sample the simulated monitor re-sends (sensor_dropout): the old
+#: sample keeps its acquisition stamp; the lockstep step it was delivered at follows the prefix.
+RESENT_PREFIX = "resent_at_ns:"
+
+
+def delivery_ns(msg: Any) -> int:
+    """Lockstep key of a per-step message: its stamp, or the step a re-sent sample belongs to."""
+    fid = str(msg.header.frame_id)
+    if fid.startswith(RESENT_PREFIX):
+        try:
+            return int(fid[len(RESENT_PREFIX):])
+        except ValueError:
+            return -1
+    return stamp_ns(msg.header.stamp)
+
+
+def stamp_to_s(ns: int, period_s: float, period_ns_: int) -> float:
+    """Seconds of a stamp, computed as ``k * h`` when it is a step time (as the cores do)."""
+    if period_ns_ > 0 and ns % period_ns_ == 0:
+        return (ns // period_ns_) * period_s
+    return ns * 1e-9
+
+
+def s_to_stamp(t_s: float, period_s: float, period_ns_: int) -> int:
+    """Inverse of :func:`stamp_to_s` (integer ns; exact for step times ``k * h``)."""
+    if not math.isfinite(t_s):
+        return -1
+    k = round(t_s / period_s)
+    if k * period_s == t_s:
+        return int(k) * period_ns_
+    return int(round(t_s * 1e9))
+
+
+def alarm_msg(ns: int, source: str, kind: str, priority: str, message: str,
+              t_s: float) -> DiagnosticArray:
+    """One alarm on ``alarms``: status name = kind, level from the priority (high = ERROR)."""
+    level = {"high": LEVEL_ERROR, "medium": LEVEL_WARN}.get(priority, LEVEL_OK)
+    return diagnostic(ns, kind, level, message, {"kind": kind, "priority": priority,
+                                                 "t_s": t_s, "source": source})
 
 
 def joint_state(ns: int, names: Sequence[str], values: Sequence[float]) -> JointState:
@@ -200,9 +273,6 @@ def diagnostic_level(msg: DiagnosticArray) -> int:
     return lvl[0] if isinstance(lvl, bytes | bytearray) else int(lvl)
 
 
-LEVEL_OK = 0
-LEVEL_WARN = 1
-LEVEL_ERROR = 2
 
 
 def parse_bool(text: str) -> bool:
@@ -310,7 +380,6 @@ def run_node(factory: Callable[[], Any], args: list[str] | None = None,
     """
     import rclpy
     from rclpy.executors import ExternalShutdownException
-    from rclpy.signals import SignalHandlerOptions
 
     from lpv_controller_node.control import ControllerConfigError
     from lpv_controller_node.gain_grid import GainGridError
@@ -319,8 +388,9 @@ def run_node(factory: Callable[[], Any], args: list[str] | None = None,
     from scenarios.schema import ScenarioError
 
     signal.signal(signal.SIGTERM, _raise_interrupt)
-    rclpy.init(args=args if args is not None else sys.argv,
-               signal_handler_options=SignalHandlerOptions.NO)
+    code = init_rclpy(args, name or _exe_name())
+    if code:
+        return code
     node: Any = None
     executor: Any = None
     try:
@@ -357,6 +427,23 @@ def run_node(factory: Callable[[], Any], args: list[str] | None = None,
             with contextlib.suppress(Exception):
                 node.destroy_node()
         rclpy.try_shutdown()
+
+
+def init_rclpy(args: list[str] | None, name: str) -> int:
+    """``rclpy.init`` without signal handlers; a bad ``--ros-args`` / ``--params-file`` prints
+    one line naming the problem and returns 2 (0 when initialised)."""
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    try:
+        rclpy.init(args=args if args is not None else sys.argv,
+                   signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # RCLError: unparsable arguments or parameters file
+        text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        text = text.split(", at /")[0]
+        print(f"{name}: error: {text}", file=sys.stderr, flush=True)
+        return 2
+    return 0
 
 
 def make_executor() -> Any:

@@ -10,26 +10,35 @@ The runner is the only ``/clock`` publisher. Per step ``k`` (``t_k = k h``) it
    result folder (:class:`scenarios.results.ResultWriter`) and every message to
    ``recording.mcap``.
 
+The row carries what the fault evaluation needs: the MAP sample the controller saw and its
+stamp (``map``), the rate the pump delivered and the active faults (``pump/status``), and the
+alarms of the controller and the pump.
+
 A wall-clock watchdog (``watchdog_timeout_s``) names the node that failed to answer instead of
-hanging. ``real_time_factor`` > 0 paces the steps (hardware in the loop); 0 runs as fast as the
+hanging. With ``command_grace_s`` > 0 (process-level fault scenarios: a controller that is
+killed and restarted) a missing controller answer does not stop the run: after the grace the
+runner publishes ``scenario/command_timeout`` for the step, the pump applies its own policy
+(watchdog) in sim time and the row is written with mode ``no_command``.
+``real_time_factor`` > 0 paces the steps (hardware in the loop); 0 runs as fast as the
 answers come. Ctrl-C (SIGINT) or SIGTERM flushes the recording and marks the folder incomplete.
 """
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
+import math
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, KeyValue
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message, serialize_message
-from rclpy.signals import SignalHandlerOptions
 from rclpy.time import Time as RosTime
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import FluidPressure, JointState
@@ -49,9 +58,20 @@ _ANSWERS = (
     (rc.TRUTH_TOPIC, JointState, rc.PATIENT_NODE),
     (rc.INFUSION_TOPIC, JointState, rc.CONTROLLER_NODE),
     (rc.CONTROLLER_STATUS_TOPIC, DiagnosticArray, rc.CONTROLLER_NODE),
+    (rc.PUMP_STATUS_TOPIC, DiagnosticArray, rc.PATIENT_NODE),
 )
-_PATIENT_SECTIONS = ("seed", "patient", "noise", "estimation")
+_MEASURE_TOPICS = (rc.MAP_TOPIC, rc.SCHEDULING_TOPIC, rc.TRUTH_TOPIC)
+_CONTROL_TOPICS = (rc.INFUSION_TOPIC, rc.CONTROLLER_STATUS_TOPIC)
+#: Recorded only (latched event topics and the operator's requests).
+_EVENTS = ((rc.CONTROLLER_MODE_TOPIC, DiagnosticArray, rc.EVENT_QOS),
+           (rc.ALARMS_TOPIC, DiagnosticArray, rc.EVENT_QOS),
+           (rc.OPERATOR_TOPIC, KeyValue, rc.COMMAND_QOS))
+_PATIENT_SECTIONS = ("seed", "patient", "noise", "estimation", "pump")
 _CONTROLLER_SECTIONS = ("controller",)
+
+
+#: ``mode`` of a row whose step went on without a controller answer (command timeout).
+NO_COMMAND = "no_command"
 
 
 class RunFailed(RuntimeError):
@@ -83,6 +103,12 @@ class RunnerNode(Node):
         self.record = bool(declare(self, "record", True,
                                    "Write every topic to OUT_DIR/recording.mcap [bool]."))
         self.plots = bool(declare(self, "plots", True, "Draw the PNG plots at the end [bool]."))
+        self.command_grace_s = float(declare(
+            self, "command_grace_s", 0.0,
+            "Wall time to wait for the controller's command before the step goes on without "
+            "one (the pump's watchdog decides); 0 = a silent controller fails the run [s].",
+            lo=0.0, hi=3600.0))
+        self.n_command_timeouts = 0
         self.h_ns = rc.period_ns(self.scenario.control_period_s)
         self.infos: dict[str, dict[str, str]] = {}
         self.info_levels: dict[str, int] = {}
@@ -95,6 +121,8 @@ class RunnerNode(Node):
         self.pub_clock = self.create_publisher(Clock, rc.CLOCK_TOPIC, rc.CLOCK_QOS)
         self.pub_step = self.create_publisher(JointState, rc.STEP_TOPIC, rc.STEP_QOS)
         self.pub_info = self.create_publisher(DiagnosticArray, rc.RUNNER_INFO_TOPIC, rc.INFO_QOS)
+        self.pub_timeout = self.create_publisher(JointState, rc.COMMAND_TIMEOUT_TOPIC,
+                                                 rc.STEP_QOS)
         self.subs = []
         for topic, msg_type, _ in _ANSWERS:
             self.subs.append(self.create_subscription(
@@ -104,6 +132,9 @@ class RunnerNode(Node):
             self.subs.append(self.create_subscription(
                 DiagnosticArray, topic, self._info_cb(topic, owner), rc.RECORDER_INFO_QOS,
                 raw=True))
+        self.event_subs = [self.create_subscription(
+            msg_type, topic, self._event_cb(topic, msg_type), qos, raw=True)
+            for topic, msg_type, qos in _EVENTS]
         self._publish_info("waiting", rc.LEVEL_WARN, {})
 
     # --- callbacks (raw CDR: recorded as received, decoded once) -------------------------
@@ -114,7 +145,8 @@ class RunnerNode(Node):
         if self.recorder is not None:
             cid = self._channels.get(topic)
             if cid is None:
-                qos = rc.INFO_QOS if topic.endswith("/info") else rc.STEP_QOS
+                qos = next((q for t, _, q in _EVENTS if t == topic), None) or (
+                    rc.INFO_QOS if topic.endswith("/info") else rc.STEP_QOS)
                 cid = self._channels[topic] = self.recorder.channel(self._fq(topic), msg_type, qos)
             self.recorder.write(cid, ns, data)
         else:
@@ -125,8 +157,23 @@ class RunnerNode(Node):
 
         def cb(data: bytes) -> None:
             msg = deserialize_message(data, msg_type)
-            ns = rc.stamp_ns(msg.header.stamp)
-            store[ns] = msg
+            ns = rc.delivery_ns(msg)  # = the stamp, except for a re-sent MAP sample
+            if topic == rc.INFUSION_TOPIC and msg.header.frame_id != self._token():
+                # not the announced controller: recorded, never used as the step's command
+                self._keep_raw(topic, msg_type, rc.stamp_ns(msg.header.stamp), data)
+                return
+            if ns >= self._now_ns:
+                store[ns] = msg
+            self._keep_raw(topic, msg_type, rc.stamp_ns(msg.header.stamp), data)
+        return cb
+
+    def _token(self) -> str:
+        return self.infos.get(rc.CONTROLLER_NODE, {}).get("commander_token", "")
+
+    def _event_cb(self, topic: str, msg_type: Any) -> Any:
+        def cb(data: bytes) -> None:
+            msg = deserialize_message(data, msg_type)
+            ns = rc.stamp_ns(msg.header.stamp) if hasattr(msg, "header") else self._now_ns
             self._keep_raw(topic, msg_type, ns, data)
         return cb
 
@@ -160,6 +207,12 @@ class RunnerNode(Node):
         if not rc.writer_matched(self, self.pub_step, rc.STEP_TOPIC,
                                  (rc.PATIENT_NODE, rc.CONTROLLER_NODE)):
             missing.append(f"'{rc.STEP_TOPIC}' readers (patient, controller)")
+        if not rc.writer_matched(self, self.pub_timeout, rc.COMMAND_TIMEOUT_TOPIC,
+                                 (rc.PATIENT_NODE,)):
+            missing.append(f"'{rc.COMMAND_TIMEOUT_TOPIC}' reader (patient)")
+        if any(f.process_level for f in self.scenario.faults) and not rc.writer_matched(
+                self, self.pub_clock, rc.CLOCK_TOPIC, ("fault_agent",)):
+            missing.append("fault_agent (process-level faults) on '/clock'")
         for sub, (topic, _, owner) in zip(self.subs, _ANSWERS, strict=False):
             if sub.get_publisher_count() < 1:
                 missing.append(f"'{topic}' writer ({owner})")
@@ -201,9 +254,9 @@ class RunnerNode(Node):
         if self.expected_kind and kind != self.expected_kind:
             raise RunFailed(f"{rc.CONTROLLER_NODE} runs {kind!r}, the runner expects "
                             f"{self.expected_kind!r}")
-        if data.get("faults"):
-            raise RunFailed("the scenario injects faults: fault injection is not supported "
-                            "across processes yet (use map-testbed simulate)")
+        if patient.get("faults") != data.get("faults"):
+            raise RunFailed(f"{rc.PATIENT_NODE} injects other faults than the runner's scenario: "
+                            "start all nodes with the same scenario")
         try:
             return parse_scenario(data, source="effective scenario"), kind
         except ScenarioError as exc:
@@ -224,10 +277,18 @@ class RunnerNode(Node):
         self._pending_raw.clear()
         return out
 
-    def _missing_answers(self, ns: int) -> list[tuple[str, str]]:
-        return [(topic, owner) for topic, _, owner in _ANSWERS if ns not in self.answers[topic]]
+    def _missing_answers(self, ns: int, timed_out: bool = False) -> list[tuple[str, str]]:
+        """Answers still missing for step ``ns``; after a command timeout, the patient's only."""
+        return [(topic, owner) for topic, _, owner in _ANSWERS if ns not in self.answers[topic]
+                and not (timed_out and topic in _CONTROL_TOPICS)]
 
     def _diagnose(self, k: int, missing: list[tuple[str, str]]) -> str:
+        waits = False
+        if any(t in _CONTROL_TOPICS for t, _ in missing) and not any(
+                t in _MEASURE_TOPICS for t, _ in missing):
+            # the pump's report follows the command: the controller is the one that is silent
+            waits = any(t == rc.PUMP_STATUS_TOPIC for t, _ in missing)
+            missing = [(t, o) for t, o in missing if t != rc.PUMP_STATUS_TOPIC]
         owners = sorted({o for _, o in missing}, key=lambda o: o != rc.PATIENT_NODE)
         culprit = owners[0]
         topics = [t for t, o in missing if o == culprit]
@@ -239,6 +300,8 @@ class RunnerNode(Node):
                + f"; {state}")
         if culprit == rc.PATIENT_NODE and rc.CONTROLLER_NODE in owners:
             msg += f" ({rc.CONTROLLER_NODE} waits for it)"
+        if waits:
+            msg += f" ({rc.PATIENT_NODE}'s pump waits for its command)"
         return msg
 
     def run_steps(self, executor: SingleThreadedExecutor, scenario: Scenario, kind: str) -> None:
@@ -259,35 +322,72 @@ class RunnerNode(Node):
             self._publish(self.pub_clock, rc.CLOCK_TOPIC, Clock, rc.clock_msg(ns), ns)
             self._publish(self.pub_step, rc.STEP_TOPIC, JointState, rc.joint_state(
                 ns, rc.STEP_NAMES, (reference, scenario.disturbance_at(t_s), float(k))), ns)
-            deadline = time.monotonic() + self.watchdog_s
-            while missing := self._missing_answers(ns):
-                executor.spin_once(timeout_sec=0.05)
-                if time.monotonic() > deadline:
+            started = time.monotonic()
+            deadline = started + self.watchdog_s
+            timed_out = False
+            while missing := self._missing_answers(ns, timed_out):
+                executor.spin_once(timeout_sec=0.01 if self.command_grace_s else 0.05)
+                now = time.monotonic()
+                if (self.command_grace_s > 0 and not timed_out
+                        and now - started > self.command_grace_s
+                        and any(t in _CONTROL_TOPICS for t, _ in missing)
+                        and not any(t in _MEASURE_TOPICS for t, _ in missing)):
+                    # the controller is silent: sim time goes on, the pump's watchdog decides
+                    timed_out = True
+                    self.n_command_timeouts += 1
+                    self._publish(self.pub_timeout, rc.COMMAND_TIMEOUT_TOPIC, JointState,
+                                  rc.joint_state(ns, ("step_index",), (float(k),)), ns)
+                    deadline = now + self.watchdog_s
+                    continue
+                if now > deadline:
                     self._check_node_errors()
                     raise RunFailed(self._diagnose(k, missing))
-            self.writer.add(self._record(ns, reference))
+            self.writer.add(self._record(ns, reference, timed_out))
+            for store in self.answers.values():  # late answers of past steps are never used
+                for old in [n for n in store if n <= ns]:
+                    del store[old]
             if k % 500 == 0:
                 self._check_node_errors()
 
-    def _record(self, ns: int, reference: float) -> closed_loop.StepRecord:
+    def _record(self, ns: int, reference: float, timed_out: bool = False
+                ) -> closed_loop.StepRecord:
         a = self.answers
-        map_msg = a[rc.MAP_TOPIC].pop(ns)
-        sched = rc.named_values(a[rc.SCHEDULING_TOPIC].pop(ns))
-        truth = rc.named_values(a[rc.TRUTH_TOPIC].pop(ns))
-        rate = rc.named_values(a[rc.INFUSION_TOPIC].pop(ns))["infusion_rate_ml_per_h"]
-        status = rc.diagnostic_values(a[rc.CONTROLLER_STATUS_TOPIC].pop(ns))
-        meas = Measurement(truth["t_s"], rc.pa_to_mmhg(map_msg.fluid_pressure),
-                           truth["map_true_mmhg"], truth["output_disturbance_mmhg"],
-                           truth["K_mmhg_h_per_ml"], truth["T_s"], truth["tau_s"])
+        map_msg = a[rc.MAP_TOPIC][ns]
+        sched = rc.named_values(a[rc.SCHEDULING_TOPIC][ns])
+        truth = rc.named_values(a[rc.TRUTH_TOPIC][ns])
+        pump = rc.diagnostic_values(a[rc.PUMP_STATUS_TOPIC][ns])
+        h, h_ns = self.scenario.control_period_s, self.h_ns
+        map_mmhg = rc.pa_to_mmhg(map_msg.fluid_pressure)
+        meas = Measurement(truth["t_s"], map_mmhg, truth["map_true_mmhg"],
+                           truth["output_disturbance_mmhg"], truth["K_mmhg_h_per_ml"],
+                           truth["T_s"], truth["tau_s"])
         rho_hat = SchedulingParameters(sched["K_mmhg_h_per_ml"], sched["T_s"], sched["tau_s"])
-        out = ControlOutput(meas.t_s, rate, ControllerMode(status["mode"]),
-                            u_a_ml_per_h=float(status["u_a_ml_per_h"]),
-                            x_e_mmhg_s=float(status["x_e_mmhg_s"]),
-                            saturated=rc.parse_bool(status["saturated"]),
-                            scheduling_clamped=rc.parse_bool(status["scheduling_clamped"]),
-                            measurement_valid=rc.parse_bool(status["measurement_valid"]))
-        return closed_loop.make_record(meas, rho_hat, reference, out,
-                                       alarms=status.get("alarms", ""))
+        delivered = float(pump["delivered_ml_per_h"])
+        pump_alarms = pump.get("alarms", "")
+        command = a[rc.INFUSION_TOPIC].get(ns)
+        status_msg = a[rc.CONTROLLER_STATUS_TOPIC].get(ns)
+        if timed_out or command is None or status_msg is None:
+            out = ControlOutput(meas.t_s, delivered, ControllerMode.STOPPED,
+                                u_a_ml_per_h=math.nan, x_e_mmhg_s=math.nan,
+                                measurement_valid=False)
+            status: dict[str, str] = {}
+        else:
+            rate = rc.named_values(command)["infusion_rate_ml_per_h"]
+            status = rc.diagnostic_values(status_msg)
+            out = ControlOutput(meas.t_s, rate, ControllerMode(status["mode"]),
+                                u_a_ml_per_h=float(status["u_a_ml_per_h"]),
+                                x_e_mmhg_s=float(status["x_e_mmhg_s"]),
+                                saturated=rc.parse_bool(status["saturated"]),
+                                scheduling_clamped=rc.parse_bool(status["scheduling_clamped"]),
+                                measurement_valid=rc.parse_bool(status["measurement_valid"]))
+        alarms = "|".join(x for x in (status.get("alarms", ""), pump_alarms) if x)
+        rec = closed_loop.make_record(
+            meas, rho_hat, reference, out, map_mmhg=map_mmhg,
+            map_stamp_s=rc.stamp_to_s(rc.stamp_ns(map_msg.header.stamp), h, h_ns),
+            delivered_ml_per_h=delivered, faults=pump.get("faults", ""), alarms=alarms)
+        if not status:
+            rec = dataclasses.replace(rec, mode=NO_COMMAND)
+        return rec
 
     def finish(self, executor: SingleThreadedExecutor | None, complete: bool, reason: str) -> None:
         """Flush the recording, finalize the folder, tell the nodes, give them time to leave."""
@@ -314,8 +414,9 @@ def main(args: list[str] | None = None) -> int:
     import signal
 
     signal.signal(signal.SIGTERM, rc._raise_interrupt)
-    rclpy.init(args=args if args is not None else sys.argv,
-               signal_handler_options=SignalHandlerOptions.NO)
+    code = rc.init_rclpy(args, rc.RUNNER_NODE)
+    if code:
+        return code
     log = print
     node: RunnerNode | None = None
     executor: SingleThreadedExecutor | None = None

@@ -127,6 +127,8 @@ class EstimationSpec(_Model):
 
 FAULT_KINDS = ("sensor_dropout", "frozen_value", "spike", "nan_burst", "transducer_offset",
                "pump_occlusion", "scheduling_bias")
+#: Faults about processes: only the three-process run (scenarios.harness) can inject them.
+PROCESS_FAULT_KINDS = ("controller_restart", "intruder_publisher")
 
 
 class FaultSpec(_Model):
@@ -138,11 +140,16 @@ class FaultSpec(_Model):
     - ``nan_burst``: the monitor delivers NaN;
     - ``transducer_offset``: ``offset_mmhg`` added to every sample (transducer height error);
     - ``pump_occlusion``: the pump delivers ``delivered_fraction`` of the commanded rate;
-    - ``scheduling_bias``: the scheduling estimate is off by ``tau_bias_s`` and ``K_scale``.
+    - ``scheduling_bias``: the scheduling estimate is off by ``tau_bias_s`` and ``K_scale``;
+    - ``controller_restart`` (process level): the controller process is killed (SIGKILL) at
+      ``start_s`` and started again once the run reaches ``start_s + duration_s``;
+    - ``intruder_publisher`` (process level): a fourth process publishes
+      ``intruder_rate_ml_per_h`` on the pump's command topic from ``start_s`` on.
     """
 
     kind: Literal["sensor_dropout", "frozen_value", "spike", "nan_burst", "transducer_offset",
-                  "pump_occlusion", "scheduling_bias"]
+                  "pump_occlusion", "scheduling_bias", "controller_restart",
+                  "intruder_publisher"]
     start_s: NonNeg
     duration_s: Positive = 1.0e9
     label: str = ""
@@ -152,6 +159,12 @@ class FaultSpec(_Model):
     delivered_fraction: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] = 0.0
     tau_bias_s: Finite = 0.0
     K_scale: Positive = 1.0
+    intruder_rate_ml_per_h: NonNeg = 120.0
+
+    @property
+    def process_level(self) -> bool:
+        """True for faults only a multi-process run can inject (see PROCESS_FAULT_KINDS)."""
+        return self.kind in PROCESS_FAULT_KINDS
 
     def active(self, t_s: float) -> bool:
         return self.start_s <= t_s < self.start_s + self.duration_s
@@ -173,6 +186,9 @@ class ExpectSpec(_Model):
     recovers_within_s: Positive | None = None
     map_true_min_mmhg: Finite | None = None
     map_true_max_mmhg: Finite | None = None
+    max_resync_jump_ml_per_h: Positive | None = None  # rate step at a controller (re)start
+    delivered_equals_commanded: bool = False  # the pump applied exactly the controller's rate
+    ros_only: bool = False  # judged on a three-process run only (process-level faults)
 
 
 class LimitsSpec(_Model):
@@ -226,6 +242,19 @@ class SafetySpec(_Model):
     recovery_samples: Annotated[int, Field(ge=1)] = 10
 
 
+class PumpSpec(_Model):
+    """The pump's own policy (the patient node stands in for the pump; scenarios.pump).
+
+    Not used by the in-process loop, whose pump is ideal apart from injected faults.
+    """
+
+    max_rate_ml_per_h: Positive = 120.0
+    watchdog_s: Positive = 5.0
+    watchdog_action: Literal["safe_rate", "hold", "stop"] = "safe_rate"
+    safe_rate_ml_per_h: NonNeg = 20.0
+    intruder_action: Literal["ignore", "safe_rate", "stop"] = "ignore"
+
+
 class ControllerSpec(_Model):
     limits: LimitsSpec = LimitsSpec()
     safety: SafetySpec = SafetySpec()
@@ -253,6 +282,7 @@ class Scenario(_Model):
     controller: ControllerSpec = ControllerSpec()
     faults: list[FaultSpec] = []
     expect: ExpectSpec | None = None
+    pump: PumpSpec = PumpSpec()
     target_band_mmhg: Positive = 5.0
     hypotension_threshold_mmhg: Positive = 65.0
 

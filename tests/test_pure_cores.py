@@ -18,6 +18,7 @@ CORE_MODULES = [
     "scenarios.faults",
     "scenarios.fault_table",
     "scenarios.units",
+    "scenarios.pump",
     "scenarios.cohort",
     "scenarios.cohort_summary",
     "scenarios.cohort_cli",
