@@ -17,7 +17,7 @@ from typing import Any
 import cvxpy as cp
 import numpy as np
 
-from gain_synthesis.certify import CertOutcome, max_eig, min_eig
+from gain_synthesis.certify import CertOutcome, max_eig, min_eig, smallest_passing_gamma2
 from gain_synthesis.lmi import assemble_numpy, fill_lower, lmi9_blocks
 from gain_synthesis.model import N_STATE, ModelConstants, Scaling, gain_from_physical
 from gain_synthesis.paramdep import coef_keys, eval_deriv, eval_param
@@ -122,24 +122,10 @@ def analyze_gains(setup: Theorem2Setup, gains_phys: dict[tuple[float, ...], np.n
     if pmin <= tol:
         return AnalysisResult(CertOutcome.NOT_POSITIVE, math.inf, status, math.sqrt(g_solver),
                               e_hi, pmin, len(lm), dt)
-    hi = max(g_solver, 1e-6)
-    k = 0
-    while e_hi >= -tol and k < 8:
-        hi *= 10.0
-        e_hi, _ = worst(hi)
-        k += 1
-    if e_hi >= -tol:
+    hi = smallest_passing_gamma2(lambda g2: worst(g2)[0], max(g_solver, 1e-6), tol)
+    if hi is None:
         return AnalysisResult(CertOutcome.LMI_VIOLATED, math.inf, status, math.sqrt(g_solver),
                               e_hi, pmin, len(lm), dt)
-    lo = 0.0
-    for _ in range(40):
-        mid = 0.5 * (lo + hi)
-        if worst(mid)[0] < -tol:
-            hi = mid
-        else:
-            lo = mid
-        if hi - lo <= 1e-6 * hi:
-            break
     e, _ = worst(hi)
     return AnalysisResult(CertOutcome.CERTIFIED, math.sqrt(hi), status, math.sqrt(g_solver), e,
                           pmin, len(lm), dt)

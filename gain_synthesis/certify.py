@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import enum
 import math
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -86,6 +86,33 @@ def min_eig(mats: list[np.ndarray]) -> float:
     return min(float(np.linalg.eigvalsh(0.5 * (M + M.T))[0]) for M in mats)
 
 
+def smallest_passing_gamma2(max_eig_at: Callable[[float], float], g2_start: float, tol: float,
+                            bisect_iters: int = 40) -> float | None:
+    """Smallest gamma^2 at which the largest LMI eigenvalue is below ``-tol``.
+
+    The LMIs are affine in gamma^2 with a negative-semidefinite slope, so passing is monotone:
+    grow ``g2_start`` tenfold (up to 8 times) until it passes, then bisect down from there.
+    Returns None if no tried gamma^2 passes.
+    """
+    hi = g2_start
+    for _ in range(9):
+        if max_eig_at(hi) < -tol:
+            break
+        hi *= 10.0
+    else:
+        return None
+    lo = 0.0
+    for _ in range(bisect_iters):
+        mid = 0.5 * (lo + hi)
+        if max_eig_at(mid) < -tol:
+            hi = mid
+        else:
+            lo = mid
+        if hi - lo <= 1e-6 * hi:
+            break
+    return hi
+
+
 def certify(
     setup: Theorem2Setup, v: VariableValues, lam2_s: float, lam3: float,
     points: Iterable[tuple[float, ...]] | None = None,
@@ -110,21 +137,8 @@ def certify(
     npts = len(pts) if pts is not None else len(setup.points())
     if pmin <= tol:
         return Certificate(CertOutcome.NOT_POSITIVE, math.inf, g_hi, e_hi, pmin, npts, nl)
-    grow = 0
-    while e_hi >= -tol and grow < 8:
-        g_hi *= 10.0
-        e_hi, _, _ = worst(g_hi)
-        grow += 1
-    if e_hi >= -tol:
+    hi = smallest_passing_gamma2(lambda g2: worst(g2)[0], g_hi, tol, bisect_iters)
+    if hi is None:
         return Certificate(CertOutcome.LMI_VIOLATED, math.inf, g_hi, e_hi, pmin, npts, nl)
-    lo, hi = 0.0, g_hi
-    for _ in range(bisect_iters):
-        mid = 0.5 * (lo + hi)
-        if worst(mid)[0] < -tol:
-            hi = mid
-        else:
-            lo = mid
-        if hi - lo <= 1e-6 * hi:
-            break
     e, _, _ = worst(hi)
     return Certificate(CertOutcome.CERTIFIED, math.sqrt(hi), hi, e, pmin, npts, nl)

@@ -370,6 +370,22 @@ def _raise_interrupt(signum: int, frame: object) -> None:
     raise KeyboardInterrupt
 
 
+def teardown(executor: Any, node: Any) -> None:
+    """Shut down an executor, destroy a node and rclpy, ignoring a second Ctrl-C / SIGTERM
+    (which must not raise inside rclpy's C++ destructors)."""
+    import rclpy
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    if executor is not None:
+        with contextlib.suppress(Exception):
+            executor.shutdown(timeout_sec=1.0)
+    if node is not None:
+        with contextlib.suppress(Exception):
+            node.destroy_node()
+    rclpy.try_shutdown()
+
+
 def run_node(factory: Callable[[], Any], args: list[str] | None = None,
              on_interrupt: Callable[[Any], int] | None = None, name: str = "") -> int:
     """Init rclpy, build the node, ``spin_once`` until it is done; return the exit code.
@@ -417,16 +433,7 @@ def run_node(factory: Callable[[], Any], args: list[str] | None = None,
     except ExternalShutdownException:
         return 0
     finally:
-        # tearing down: a second Ctrl-C / SIGTERM must not raise inside rclpy's C++ destructors
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        signal.signal(signal.SIGTERM, signal.SIG_DFL)
-        if executor is not None:
-            with contextlib.suppress(Exception):
-                executor.shutdown(timeout_sec=1.0)
-        if node is not None:
-            with contextlib.suppress(Exception):
-                node.destroy_node()
-        rclpy.try_shutdown()
+        teardown(executor, node)
 
 
 def init_rclpy(args: list[str] | None, name: str) -> int:

@@ -25,7 +25,6 @@ answers come. Ctrl-C (SIGINT) or SIGTERM flushes the recording and marks the fol
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import json
 import math
@@ -34,7 +33,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, KeyValue
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -455,18 +453,7 @@ def main(args: list[str] | None = None) -> int:
             file=sys.stderr, flush=True)
         return 130
     finally:
-        # tearing down: a second Ctrl-C / SIGTERM must not raise inside rclpy's C++ destructors
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        signal.signal(signal.SIGTERM, signal.SIG_DFL)
-        if executor is not None:
-            with contextlib.suppress(Exception):
-                executor.shutdown(timeout_sec=1.0)
-        if node is not None:
-            try:
-                node.destroy_node()
-            except Exception:
-                pass
-        rclpy.try_shutdown()
+        rc.teardown(executor, node)
 
 
 if __name__ == "__main__":
