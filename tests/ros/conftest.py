@@ -54,9 +54,3 @@ def ros_env() -> Iterator[dict[str, str]]:
 
     clean_fastdds_shm()
     lock.release()
-
-
-def lpv_available() -> bool:
-    from lpv_controller_node.gain_grid import DEFAULT_GAIN_GRID_PATH
-
-    return DEFAULT_GAIN_GRID_PATH.exists()

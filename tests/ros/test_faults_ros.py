@@ -23,7 +23,7 @@ from scenarios.fault_table import (
 from scenarios.harness import CONTROLLER, Harness, run_scenario
 from scenarios.schema import ScenarioError, load_scenario, resolve_scenario_path
 
-from .conftest import SHORT, lpv_available, write_scenario
+from .conftest import SHORT, write_scenario
 
 pytestmark = pytest.mark.ros
 
@@ -57,8 +57,6 @@ def _assert_same_series(run_dir: Path, records: list[StepRecord]) -> None:
 @pytest.mark.parametrize("kind", ["pi", "lpv"])
 def test_every_in_process_fault_across_processes_equals_simulate(kind: str,
                                                                  tmp_path: Path) -> None:
-    if kind == "lpv" and not lpv_available():
-        pytest.skip("no shipped gain grid")
     path = write_scenario(tmp_path / "multi.yaml", name="multi_fault", duration_s=600.0,
                           seed=5, reference=[{"t_s": 0, "map_mmhg": 70},
                                              {"t_s": 20, "map_mmhg": 85}],

@@ -16,8 +16,6 @@ from scenarios.recording import read_messages
 from scenarios.results import read_manifest, read_timeseries
 from scenarios.schema import load_scenario
 
-from .conftest import lpv_available
-
 pytestmark = pytest.mark.ros
 
 
@@ -56,8 +54,6 @@ def test_full_short_run_writes_result_folder(short_scenario: Path, tmp_path: Pat
 
 @pytest.mark.parametrize("kind", ["pi", "lpv"])
 def test_three_processes_match_simulate(kind: str, short_scenario: Path, tmp_path: Path) -> None:
-    if kind == "lpv" and not lpv_available():
-        pytest.skip("no shipped gain grid yet (lpv_controller_node/data/default_gain_grid.json)")
     scenario = load_scenario(short_scenario)
     result = run_scenario(short_scenario, tmp_path / kind, controller=kind, record=False,
                           plots=False, timeout_s=120)
