@@ -134,7 +134,8 @@ class PatientCoefficients:
     @classmethod
     def nominal(cls) -> PatientCoefficients:
         """Table I midpoints: 550 s, 0.55 mmHg h/ml, 0.0045 h/ml, 2e-4 h/ml, 10 s, 10 s^2, 100 s."""
-        return cls(**{name: 0.5 * (lo + hi) for name, (lo, hi) in TABLE_I_RANGES.items()})
+        # rounded so that the midpoints are the decimal literals (0.0045, not 0.0045000000000000005)
+        return cls(**{name: round(0.5 * (lo + hi), 12) for name, (lo, hi) in TABLE_I_RANGES.items()})
 
 
 @dataclass(frozen=True)

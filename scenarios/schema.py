@@ -15,6 +15,10 @@ from typing import Annotated, Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from lpv_controller_node.safety import SafetyConfig
+from map_patient_node.patient import PatientCoefficients, PatientConfig
+from scenarios.pump import PumpPolicy
+
 SCENARIO_DIR = Path(__file__).resolve().parent
 SCHEMA_VERSION = 1
 
@@ -31,16 +35,20 @@ class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
+_NOMINAL = PatientCoefficients.nominal()  # defaults come from the core, once
+_PATIENT = PatientConfig()
+
+
 class CoefficientsSpec(_Model):
     """Table I coefficients of one patient (paper eq. (24a-c))."""
 
-    a_k_s: Positive = 550.0
-    k0_mmhg_h_per_ml: Positive = 0.55
-    k1_h_per_ml: NonNeg = 0.0045
-    b_T_h_per_ml: NonNeg = 2.0e-4
-    a_tau1_s: Positive = 10.0
-    a_tau2_s2: Positive = 10.0
-    b_tau1_s: NonNeg = 100.0
+    a_k_s: Positive = _NOMINAL.a_k_s
+    k0_mmhg_h_per_ml: Positive = _NOMINAL.k0_mmhg_h_per_ml
+    k1_h_per_ml: NonNeg = _NOMINAL.k1_h_per_ml
+    b_T_h_per_ml: NonNeg = _NOMINAL.b_T_h_per_ml
+    a_tau1_s: Positive = _NOMINAL.a_tau1_s
+    a_tau2_s2: Positive = _NOMINAL.a_tau2_s2
+    b_tau1_s: NonNeg = _NOMINAL.b_tau1_s
 
 
 class ConstantParametersSpec(_Model):
@@ -55,13 +63,14 @@ class PatientSpec(_Model):
     kind: Literal["fixed", "cohort"] = "fixed"
     coefficients: CoefficientsSpec = CoefficientsSpec()
     cohort_index: Annotated[int, Field(ge=0)] = 0
-    baseline_map_mmhg: Annotated[float, Field(gt=0, le=200, allow_inf_nan=False)] = 70.0
-    T0_s: NonNeg = 150.0
-    T_min_s: Positive = 100.0
-    T_max_s: Positive = 400.0
-    tau_law_rate_unit: Literal["ml_per_s", "ml_per_h"] = "ml_per_s"
-    tau_max_s: NonNeg | None = 70.0
-    delay_scale: Positive = 1.0
+    baseline_map_mmhg: Annotated[float, Field(gt=0, le=200, allow_inf_nan=False)] = \
+        _PATIENT.baseline_map_mmhg
+    T0_s: NonNeg = _PATIENT.T0_s
+    T_min_s: Positive = _PATIENT.T_min_s
+    T_max_s: Positive = _PATIENT.T_max_s
+    tau_law_rate_unit: Literal["ml_per_s", "ml_per_h"] = _PATIENT.tau_law_rate_unit
+    tau_max_s: NonNeg | None = _PATIENT.tau_max_s
+    delay_scale: Positive = _PATIENT.delay_scale
     constant_parameters: ConstantParametersSpec | None = None
 
 
@@ -226,20 +235,24 @@ class ManualSpec(_Model):
         return self
 
 
+_SAFETY = SafetyConfig()  # the defaults live in the core dataclasses, once
+_PUMP = PumpPolicy()
+
+
 class SafetySpec(_Model):
     """Measurement checks and fallback policy (lpv_controller_node.safety.SafetyConfig)."""
 
     enabled: bool = True
-    plausible_min_mmhg: NonNeg = 20.0
-    plausible_max_mmhg: Positive = 200.0
-    max_rate_mmhg_per_s: Positive = 10.0
-    spike_confirm_samples: Annotated[int, Field(ge=1)] = 3
-    frozen_samples: Annotated[int, Field(ge=2)] = 30
-    stale_after_s: Positive = 5.0
-    hold_cap_ml_per_h: NonNeg = 60.0
-    hold_time_s: NonNeg = 120.0
-    safe_rate_ml_per_h: NonNeg = 20.0
-    recovery_samples: Annotated[int, Field(ge=1)] = 10
+    plausible_min_mmhg: NonNeg = _SAFETY.plausible_min_mmhg
+    plausible_max_mmhg: Positive = _SAFETY.plausible_max_mmhg
+    max_rate_mmhg_per_s: Positive = _SAFETY.max_rate_mmhg_per_s
+    spike_confirm_samples: Annotated[int, Field(ge=1)] = _SAFETY.spike_confirm_samples
+    frozen_samples: Annotated[int, Field(ge=2)] = _SAFETY.frozen_samples
+    stale_after_s: Positive = _SAFETY.stale_after_s
+    hold_cap_ml_per_h: NonNeg = _SAFETY.hold_cap_ml_per_h
+    hold_time_s: NonNeg = _SAFETY.hold_time_s
+    safe_rate_ml_per_h: NonNeg = _SAFETY.safe_rate_ml_per_h
+    recovery_samples: Annotated[int, Field(ge=1)] = _SAFETY.recovery_samples
 
 
 class PumpSpec(_Model):
@@ -248,10 +261,10 @@ class PumpSpec(_Model):
     Not used by the in-process loop, whose pump is ideal apart from injected faults.
     """
 
-    max_rate_ml_per_h: Positive = 120.0
-    watchdog_s: Positive = 5.0
+    max_rate_ml_per_h: Positive = _PUMP.max_rate_ml_per_h
+    watchdog_s: Positive = _PUMP.watchdog_s
     watchdog_action: Literal["safe_rate", "hold", "stop"] = "safe_rate"
-    safe_rate_ml_per_h: NonNeg = 20.0
+    safe_rate_ml_per_h: NonNeg = _PUMP.safe_rate_ml_per_h
     intruder_action: Literal["ignore", "safe_rate", "stop"] = "ignore"
 
 
