@@ -43,7 +43,8 @@ from typing import Any, Literal
 import cvxpy as cp
 import numpy as np
 
-from gain_synthesis.certify import CertOutcome, max_eig, min_eig
+from gain_synthesis.analysis import AnalysisResult
+from gain_synthesis.certify import CertOutcome, max_eig, min_eig, smallest_passing_gamma2
 from gain_synthesis.lmi import assemble_numpy, fill_lower, lmi19_blocks
 from gain_synthesis.model import N_STATE, DesignMatrices, design_matrices, scale_matrices
 from gain_synthesis.theorem2 import SolveOutcome, Theorem2Setup, _status_outcome
@@ -311,22 +312,9 @@ def certify_poly(setup: Theorem2Setup, region: ThetaRegion, v: PolyValues, lam2_
     e_hi = worst(g_hi)
     if pmin <= tol:
         return PolyCertificate(CertOutcome.NOT_POSITIVE, math.inf, e_hi, pmin, len(prs), where)
-    k = 0
-    while e_hi >= -tol and k < 8:
-        g_hi *= 10.0
-        e_hi = worst(g_hi)
-        k += 1
-    if e_hi >= -tol:
+    hi = smallest_passing_gamma2(worst, g_hi, tol, bisect_iters)
+    if hi is None:
         return PolyCertificate(CertOutcome.LMI_VIOLATED, math.inf, e_hi, pmin, len(prs), where)
-    lo, hi = 0.0, g_hi
-    for _ in range(bisect_iters):
-        mid = 0.5 * (lo + hi)
-        if worst(mid) < -tol:
-            hi = mid
-        else:
-            lo = mid
-        if hi - lo <= 1e-6 * hi:
-            break
     return PolyCertificate(CertOutcome.CERTIFIED, math.sqrt(hi), worst(hi), pmin, len(prs), where)
 
 
@@ -355,18 +343,7 @@ def check_points(setup: Theorem2Setup, region: ThetaRegion, v: PolyValues, gamma
 
 # --- Theorem 1, LMI (9), polytopic form (analysis of a constant gain) ------------------------------
 
-@dataclass(frozen=True)
-class Poly9Result:
-    """Theorem 1 (9) certificate of a constant gain on the whole box (numpy re-checked)."""
-
-    outcome: CertOutcome
-    gamma: float
-    solver_status: str
-    solver_gamma: float
-    max_lmi_eig: float
-    min_pos_eig: float
-    n_lmis: int
-    solve_time_s: float
+Poly9Result = AnalysisResult  # same fields as the gridded Theorem 1 analysis
 
 
 def analyze_poly9(setup: Theorem2Setup, region: ThetaRegion, gain_scaled: np.ndarray,
@@ -428,21 +405,10 @@ def analyze_poly9(setup: Theorem2Setup, region: ThetaRegion, gain_scaled: np.nda
     if pmin <= tol:
         return Poly9Result(CertOutcome.NOT_POSITIVE, math.inf, status, math.sqrt(g_solver), e,
                            pmin, nl, dt)
-    k = 0
-    while e >= -tol and k < 8:
-        hi, k = hi * 10.0, k + 1
-        e = worst(hi)
-    if e >= -tol:
+    found = smallest_passing_gamma2(worst, hi, tol, 60)
+    if found is None:
         return Poly9Result(CertOutcome.LMI_VIOLATED, math.inf, status, math.sqrt(g_solver), e,
                            pmin, nl, dt)
-    lo = 0.0
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        if worst(mid) < -tol:
-            hi = mid
-        else:
-            lo = mid
-        if hi - lo <= 1e-6 * hi:
-            break
+    hi = found
     return Poly9Result(CertOutcome.CERTIFIED, math.sqrt(hi), status, math.sqrt(g_solver),
                        worst(hi), pmin, nl, dt)
