@@ -38,6 +38,18 @@ def analyze_grid_file(gains: str | Path | None, config: str | Path | None = None
         cfg = load_config(None)
     if not fine:
         cfg = cfg.with_overrides(**{"verification.fine_grid_points": 2})
+    lams = []
+    if "lambda2_s" in grid.design and "lambda3" in grid.design:
+        lams.append((float(grid.design["lambda2_s"]), float(grid.design["lambda3"])))
+    lams += [lam for lam in DEFAULT_LAMBDAS if lam not in lams]
+    if grid.design.get("variant") == "polytopic":
+        from gain_synthesis.whole_box import analyze_whole_box
+
+        out = analyze_whole_box(cfg, grid, lams)
+        out.update(gains_file=str(gains) if gains is not None else "shipped default",
+                   variant="polytopic", xe_time_unit_s=cfg.model.xe_time_unit_s,
+                   file_gamma=grid.design.get("gamma"))
+        return out
     variant = Variant(grid.design.get("variant", cfg.model.variant))
     setup = cfg.setup(variant)
     tau0 = setup.grid.axes[2][0]
@@ -54,10 +66,6 @@ def analyze_grid_file(gains: str | Path | None, config: str | Path | None = None
             if max(float(np.max(np.abs(gi - g[0]))) for gi in g) > 1e-12:
                 raise ValueError("gains: tau-dependent gains are not supported by analyze")
             gains_at[(K, T, tau0)] = g[0].reshape(1, 3)
-    lams = []
-    if "lambda2_s" in grid.design and "lambda3" in grid.design:
-        lams.append((float(grid.design["lambda2_s"]), float(grid.design["lambda3"])))
-    lams += [lam for lam in DEFAULT_LAMBDAS if lam not in lams]
     best: dict[str, Any] = {}
     for lam2, lam3 in lams:
         res = certify_shipped(cfg, setup, gains_at, lam2, lam3)

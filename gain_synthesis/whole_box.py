@@ -127,7 +127,7 @@ def _axes(cfg: SynthesisConfig) -> tuple[tuple[float, ...], tuple[float, ...]]:
             tuple(float(v) for v in np.linspace(s.lambda3[0], s.lambda3[1], n3)))
 
 
-def _cert(c: PolyCertificate | None) -> dict[str, Any]:
+def cert_summary(c: PolyCertificate | None) -> dict[str, Any]:
     if c is None:
         return {"outcome": "not_certified"}
     return {"outcome": c.outcome.value, "gamma": _f(c.gamma), "max_lmi_eig": _f(c.max_lmi_eig),
@@ -234,11 +234,11 @@ def run_whole_box(cfg: SynthesisConfig, n_interior: int | None = None, command: 
         "numpy_recheck": {
             "method": "polytopic LMI (19) with Y = K U (Theorem 1, closed loop substituted)",
             "lambda2_s": ship.lam2_s, "lambda3": ship.lam3,
-            "vertices": {**_cert(ship.certificate),
+            "vertices": {**cert_summary(ship.certificate),
                          "checked_at": f"{len(region.vertices)} theta vertices x "
                                        f"{len(region.rate_vertices())} theta-rate vertices"},
             "interior_spot_check": interior,
-            "design_gain_vertices": _cert(best.certificate),
+            "design_gain_vertices": cert_summary(best.certificate),
         },
         "closed_loop": checks,
         "certificate_meaning": {
@@ -269,3 +269,30 @@ def _versions() -> dict[str, str]:
     from gain_synthesis.pipeline import _versions as v
 
     return v()
+
+
+def analyze_whole_box(cfg: SynthesisConfig, grid: GainGrid,
+                      lambdas: list[tuple[float, float]]) -> dict[str, Any]:
+    """Whole-box certificate of a grid holding one constant gain (polytopic LMI (19), Y = K U).
+
+    Tries ``lambdas`` in order and reports the first pair at which the numpy re-check passes.
+    """
+    g = np.asarray(grid.gains, dtype=float).reshape(-1, 3)
+    if float(np.max(np.abs(g - g[0]))) > 1e-12:
+        raise ValueError("gains: the whole-box (polytopic) analysis needs one constant gain")
+    setup = cfg.setup(Variant.RIGOROUS)
+    region = theta_region(cfg.box, setup.rate_bounds, cfg.model.whole_box.theta_region)
+    Ks = gain_from_physical(g[0].reshape(1, 3), setup.scaling, setup.constants)
+    solver = PolySolver(setup, region, fixed_gain_scaled=Ks)
+    tried = []
+    for lam2, lam3 in lambdas:
+        r = solver.solve(lam2, lam3)
+        tried.append([lam2, lam3, _f(r.gamma)])
+        if math.isfinite(r.gamma):
+            return {"method": "polytopic LMI (19) with Y = K U (Theorem 1, closed loop "
+                              "substituted) at every theta vertex x rate vertex",
+                    "lambda2_s": lam2, "lambda3": lam3, "path": r.path,
+                    "solver_status": r.status, "whole_box": cert_summary(r.certificate),
+                    "tried": tried}
+    return {"method": "polytopic LMI (19) with Y = K U", "whole_box": {"outcome": "not_certified"},
+            "tried": tried}

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -116,3 +117,22 @@ def test_polytopic_problem_is_dpp() -> None:
     setup = load_config().setup(Variant.RIGOROUS)
     pr = PolytopicProblem(setup, theta_region(BOX, RATES))
     assert pr.is_dpp() and pr.n_lmis == 16
+
+
+def test_analyze_certifies_the_shipped_whole_box_grid_and_rejects_a_flipped_gain(
+        tmp_path: Path) -> None:
+    from dataclasses import replace
+
+    from gain_synthesis.analyze_cmd import analyze_grid_file
+    from lpv_controller_node.gain_grid import load_gain_grid, save_gain_grid
+
+    path = Path(__file__).resolve().parents[2] / "lpv_controller_node/data/whole_box_gain_grid.json"
+    res = analyze_grid_file(path, fine=False)
+    grid = load_gain_grid(path)
+    assert res["whole_box"]["outcome"] == "certified"
+    assert res["whole_box"]["gamma"] == pytest.approx(grid.design["gamma"], rel=0.02)
+    flipped = grid.gains.copy()
+    flipped[..., 0] *= -1.0  # positive feedback on MAP
+    bad = tmp_path / "flipped.json"
+    save_gain_grid(replace(grid, gains=flipped), bad)
+    assert analyze_grid_file(bad, fine=False)["whole_box"]["outcome"] != "certified"
