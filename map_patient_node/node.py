@@ -67,6 +67,9 @@ class PatientNode(Node):
         self.rates: dict[int, JointState] = {}
         self.timeouts: set[int] = set()
         self.commander_token = ""
+        # commands whose token is not (yet) announced: a restarted controller's first commands
+        # can arrive before its latched controller/info (topics are not ordered between them)
+        self.unverified: list[JointState] = []
         self.n_stale = 0
         self.n_intruder_msgs = 0
         self.finished: str | None = None
@@ -144,14 +147,16 @@ class PatientNode(Node):
                 self.get_logger().warn(f"new commander token from {rc.CONTROLLER_NODE} "
                                        "(controller restarted)")
             self.commander_token = token
+            held, self.unverified = self.unverified, []
+            for m in held:
+                self._on_rate(m)
 
     def _on_rate(self, msg: JointState) -> None:
+        if msg.header.frame_id != self.commander_token or not self.commander_token:
+            self.unverified.append(msg)  # judged when its step is actuated (_reject_unverified)
+            return
         ns = rc.stamp_ns(msg.header.stamp)
         t_s = self.k * self.h_s
-        if msg.header.frame_id != self.commander_token or not self.commander_token:
-            self.n_intruder_msgs += 1
-            self.pump.intruder(t_s, f"sender frame_id {msg.header.frame_id!r}")
-            return
         current = self.k * self.h_ns
         if ns > current or (ns == current and ns not in self.timeouts):
             self.rates[ns] = msg
@@ -186,6 +191,17 @@ class PatientNode(Node):
                 self.k += 1
                 self.measured = False
 
+    def _reject_unverified(self, ns: int, t_s: float) -> None:
+        """Commands for steps up to ``ns`` whose token was never announced come from an intruder."""
+        keep = []
+        for m in self.unverified:
+            if rc.stamp_ns(m.header.stamp) <= ns:
+                self.n_intruder_msgs += 1
+                self.pump.intruder(t_s, f"sender frame_id {m.header.frame_id!r}")
+            else:
+                keep.append(m)
+        self.unverified = keep
+
     def _check_commanders(self, t_s: float) -> None:
         """Graph check: every publisher of the command topic must be our controller."""
         ns_ = self.get_namespace()
@@ -205,6 +221,7 @@ class PatientNode(Node):
     def _actuate(self, ns: int, command: float | None) -> None:
         """Step part 3: the pump's decision, the injected pump fault, the plant, pump/status."""
         t_s = self.k * self.h_s  # same as closed_loop.step
+        self._reject_unverified(ns, t_s)
         self._check_commanders(t_s)
         decision = self.pump.step(t_s, command)
         delivered = (self.faults.pump(t_s, decision.rate_ml_per_h) if self.faults is not None
