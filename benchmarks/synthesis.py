@@ -9,6 +9,7 @@ import argparse
 import statistics
 import time
 import warnings
+from typing import Any
 
 from gain_synthesis.config import load_config
 from gain_synthesis.theorem2 import Theorem2Problem, Variant
@@ -16,20 +17,28 @@ from gain_synthesis.theorem2 import Theorem2Problem, Variant
 warnings.filterwarnings("ignore", message="Solution may be inaccurate")
 
 
+RESOLVE_LAMBDAS = ((60.0, 0.1), (200.0, 0.0), (90.0, 0.4), (150.0, -0.2), (40.0, 0.2))
+
+
+def _first_and_median_resolve(pr: Any) -> tuple[float, float]:
+    """Wall time of the first solve (compile + solve) and the median re-solve at new lambdas."""
+    t0 = time.perf_counter()
+    pr.solve(113.7, 0.3)
+    first = time.perf_counter() - t0
+    times = []
+    for lam2, lam3 in RESOLVE_LAMBDAS:
+        t0 = time.perf_counter()
+        pr.solve(lam2, lam3)
+        times.append(time.perf_counter() - t0)
+    return first, statistics.median(times)
+
+
 def bench(points: int, variant: Variant) -> None:
     cfg = load_config().with_overrides(**{"grid_points.K": points, "grid_points.T": points})
     t0 = time.perf_counter()
     pr = Theorem2Problem(cfg.setup(variant))
     build = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    pr.solve(113.7, 0.3)
-    first = time.perf_counter() - t0
-    times = []
-    for lam2, lam3 in ((60.0, 0.1), (200.0, 0.0), (90.0, 0.4), (150.0, -0.2), (40.0, 0.2)):
-        t0 = time.perf_counter()
-        pr.solve(lam2, lam3)
-        times.append(time.perf_counter() - t0)
-    med = statistics.median(times)
+    first, med = _first_and_median_resolve(pr)
     print(f"{variant.value:9s} {points}x{points}: build {build:.2f} s, first compile+solve "
           f"{first:.2f} s, median re-solve {med:.2f} s, ratio {first / med:.1f}x "
           f"({pr.n_lmis} LMIs)")
@@ -43,15 +52,7 @@ def bench_polytopic() -> None:
     t0 = time.perf_counter()
     pr = PolytopicProblem(setup, theta_region(cfg.box, setup.rate_bounds))
     build = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    pr.solve(113.7, 0.3)
-    first = time.perf_counter() - t0
-    times = []
-    for lam2, lam3 in ((60.0, 0.1), (200.0, 0.0), (90.0, 0.4), (150.0, -0.2), (40.0, 0.2)):
-        t0 = time.perf_counter()
-        pr.solve(lam2, lam3)
-        times.append(time.perf_counter() - t0)
-    med = statistics.median(times)
+    first, med = _first_and_median_resolve(pr)
     print(f"polytopic whole box: build {build:.2f} s, first compile+solve {first:.2f} s, median "
           f"re-solve {med:.2f} s, ratio {first / med:.1f}x ({pr.n_lmis} LMIs)")
 

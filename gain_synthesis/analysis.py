@@ -10,14 +10,19 @@ Every answer is re-checked with numpy; the certified gamma is the smallest gamma
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
 from typing import Any
 
 import cvxpy as cp
 import numpy as np
 
-from gain_synthesis.certify import CertOutcome, max_eig, min_eig, smallest_passing_gamma2
+from gain_synthesis.certify import (
+    CertOutcome,
+    max_eig,
+    min_eig,
+    smallest_passing_gamma2,
+    timed_solve,
+)
 from gain_synthesis.lmi import assemble_numpy, fill_lower, lmi9_blocks
 from gain_synthesis.model import N_STATE, ModelConstants, Scaling, gain_from_physical
 from gain_synthesis.paramdep import coef_keys, eval_deriv, eval_param
@@ -99,13 +104,7 @@ def analyze_gains(setup: Theorem2Setup, gains_phys: dict[tuple[float, ...], np.n
     for Pm in ps:
         cons.append(Pm >> eps * np.eye(n))  # type: ignore[operator]
     prob = cp.Problem(cp.Minimize(g), cons)
-    t0 = time.perf_counter()
-    try:
-        prob.solve(solver=setup.solver)
-        status = str(prob.status)
-    except cp.error.SolverError as exc:
-        status = f"solver_error: {exc}"[:200]
-    dt = time.perf_counter() - t0
+    status, dt = timed_solve(prob, setup.solver)
     if g.value is None or Q.value is None or R.value is None:
         return AnalysisResult(CertOutcome.LMI_VIOLATED, math.inf, status, math.nan, math.nan,
                               math.nan, len(lm), dt)

@@ -44,7 +44,13 @@ import cvxpy as cp
 import numpy as np
 
 from gain_synthesis.analysis import AnalysisResult
-from gain_synthesis.certify import CertOutcome, max_eig, min_eig, smallest_passing_gamma2
+from gain_synthesis.certify import (
+    CertOutcome,
+    max_eig,
+    min_eig,
+    smallest_passing_gamma2,
+    timed_solve,
+)
 from gain_synthesis.lmi import assemble_numpy, fill_lower, lmi19_blocks
 from gain_synthesis.model import N_STATE, DesignMatrices, design_matrices, scale_matrices
 from gain_synthesis.theorem2 import SolveOutcome, Theorem2Setup, _status_outcome
@@ -374,13 +380,7 @@ def analyze_poly9(setup: Theorem2Setup, region: ThetaRegion, gain_scaled: np.nda
         sig = region.sigma(theta)
         cons.append(P[0] + sig[0] * P[1] + sig[1] * P[2] >> eps * np.eye(n))
     prob = cp.Problem(cp.Minimize(g), cons)
-    t0 = time.perf_counter()
-    try:
-        prob.solve(solver=setup.solver)
-        status = str(prob.status)
-    except cp.error.SolverError as exc:
-        status = f"solver_error: {exc}"[:200]
-    dt = time.perf_counter() - t0
+    status, dt = timed_solve(prob, setup.solver)
     nl = len(vertex_pairs(region))
     if g.value is None or any(x.value is None for x in [*P, S, Q, R, *V]):
         return Poly9Result(CertOutcome.LMI_VIOLATED, math.inf, status, math.nan, math.nan,
