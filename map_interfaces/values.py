@@ -1,0 +1,107 @@
+"""Value types and vocabularies shared across packages and processes (no behaviour).
+
+Modes, alarm kinds and priorities are published on topics (``controller/mode``, ``alarms``,
+``pump/status``) and judged by the studies, so they are defined once here, as Enums whose values
+are the strings on the wire.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+
+@dataclass(frozen=True)
+class SchedulingParameters:
+    """Scheduling parameters rho = [K, T, tau] of the plant (22): true values or an estimate.
+
+    ``K_mmhg_h_per_ml`` drug sensitivity [mmHg h/ml], ``T_s`` lag [s], ``tau_s`` delay [s].
+    """
+
+    K_mmhg_h_per_ml: float
+    T_s: float
+    tau_s: float
+
+
+class ControllerMode(Enum):
+    """Operating mode of a controller (IEC 60601-1-10 style closed-loop modes)."""
+
+    AUTO = "auto"
+    FALLBACK = "fallback"
+    MANUAL = "manual"
+    STOPPED = "stopped"
+
+
+class AlarmPriority(Enum):
+    LOW = "low"
+    MEDIUM = "medium"
+    HIGH = "high"
+
+
+class AlarmKind(Enum):
+    """Alarms of the controller's safety supervisor (lpv_controller_node.safety)."""
+
+    NON_FINITE_MEASUREMENT = "non_finite_measurement"
+    IMPLAUSIBLE_MEASUREMENT = "implausible_measurement"
+    STAMP_OUT_OF_ORDER = "stamp_out_of_order"
+    STAMP_DUPLICATED = "stamp_duplicated"
+    STAMP_IN_FUTURE = "stamp_in_future"
+    SPIKE = "spike"
+    FROZEN_SIGNAL = "frozen_signal"
+    STALE_MEASUREMENT = "stale_measurement"
+    SCHEDULING_OUT_OF_BOX = "scheduling_out_of_box"
+    FALLBACK_SAFE_RATE = "fallback_safe_rate"
+    RECOVERED = "recovered"
+    CONTROLLER_RESYNC = "controller_resync"  # a (re)started controller node joined a run
+
+
+class PumpAlarmKind(Enum):
+    """Alarms of the infusion pump's own policy (map_patient_node.pump)."""
+
+    PUMP_LIMIT = "pump_limit"
+    INVALID_COMMAND = "invalid_command"
+    STALE_COMMAND = "stale_command"
+    PUMP_WATCHDOG = "pump_watchdog"
+    COMMAND_RESUMED = "command_resumed"
+    INTRUDER_PUBLISHER = "intruder_publisher"
+
+
+ALARM_PRIORITY: dict[AlarmKind | PumpAlarmKind, AlarmPriority] = {
+    AlarmKind.NON_FINITE_MEASUREMENT: AlarmPriority.MEDIUM,
+    AlarmKind.IMPLAUSIBLE_MEASUREMENT: AlarmPriority.MEDIUM,
+    AlarmKind.STAMP_OUT_OF_ORDER: AlarmPriority.LOW,
+    AlarmKind.STAMP_DUPLICATED: AlarmPriority.LOW,
+    AlarmKind.STAMP_IN_FUTURE: AlarmPriority.LOW,
+    AlarmKind.SPIKE: AlarmPriority.LOW,
+    AlarmKind.FROZEN_SIGNAL: AlarmPriority.HIGH,
+    AlarmKind.STALE_MEASUREMENT: AlarmPriority.HIGH,
+    AlarmKind.SCHEDULING_OUT_OF_BOX: AlarmPriority.LOW,
+    AlarmKind.FALLBACK_SAFE_RATE: AlarmPriority.HIGH,
+    AlarmKind.RECOVERED: AlarmPriority.LOW,
+    AlarmKind.CONTROLLER_RESYNC: AlarmPriority.LOW,
+    PumpAlarmKind.PUMP_LIMIT: AlarmPriority.MEDIUM,
+    PumpAlarmKind.INVALID_COMMAND: AlarmPriority.MEDIUM,
+    PumpAlarmKind.STALE_COMMAND: AlarmPriority.LOW,
+    PumpAlarmKind.PUMP_WATCHDOG: AlarmPriority.HIGH,
+    PumpAlarmKind.COMMAND_RESUMED: AlarmPriority.LOW,
+    PumpAlarmKind.INTRUDER_PUBLISHER: AlarmPriority.HIGH,
+}
+
+#: Alarms that are not about the controller's MAP sample: a step that raised only these did not
+#: reject its sample (used to check that rejected samples are never integrated).
+NOT_SAMPLE_REJECTIONS: frozenset[str] = frozenset(
+    {AlarmKind.SCHEDULING_OUT_OF_BOX.value, AlarmKind.FALLBACK_SAFE_RATE.value,
+     AlarmKind.RECOVERED.value, AlarmKind.CONTROLLER_RESYNC.value,
+     *(k.value for k in PumpAlarmKind)})
+
+
+class PumpState(Enum):
+    NOT_STARTED = "not_started"
+    COMMANDED = "commanded"
+    HOLD = "hold"
+    WATCHDOG = "watchdog"
+    INTRUDER = "intruder"
+
+
+#: ``mode`` of a result row whose step went on without a controller answer (command timeout).
+NO_COMMAND = "no_command"
