@@ -2,7 +2,8 @@
 
 ``ros2 run <package> <executable>`` looks up ``<prefix>/share/ament_index/resource_index/packages/
 <package>`` (ament index marker) and runs ``<prefix>/lib/<package>/<executable>``. These
-data_files put the markers, each package's package.xml and the three executables there.
+data_files put the markers and each package's package.xml there, and the three executables
+(``map_interfaces``, the contract the others depend on, has none).
 """
 
 from setuptools import setup
@@ -13,11 +14,13 @@ _EXECUTABLES = {
     "scenarios": "scenario_runner_node",
 }
 
+_PACKAGES = ("map_interfaces", *_EXECUTABLES)
+
 setup(
     data_files=[
         *(("share/ament_index/resource_index/packages", [f"{pkg}/resource/{pkg}"])
-          for pkg in _EXECUTABLES),
-        *((f"share/{pkg}", [f"{pkg}/package.xml"]) for pkg in _EXECUTABLES),
+          for pkg in _PACKAGES),
+        *((f"share/{pkg}", [f"{pkg}/package.xml"]) for pkg in _PACKAGES),
         *((f"lib/{pkg}", [f"scenarios/ros_bin/{exe}"]) for pkg, exe in _EXECUTABLES.items()),
     ],
 )

@@ -18,8 +18,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from lpv_controller_node.gain_grid import DEFAULT_GAIN_GRID_PATH, GainGrid, load_gain_grid  # noqa: E402
-from scenarios.closed_loop import simulate  # noqa: E402
-from scenarios.schema import load_scenario  # noqa: E402
+from map_interfaces.scenario import load_scenario  # noqa: E402
+from scenarios.engine.closed_loop import simulate  # noqa: E402
 
 
 def _grid() -> tuple[GainGrid, str]:

@@ -16,7 +16,7 @@ import tempfile
 from pathlib import Path
 
 from lpv_controller_node.gain_grid import GainGrid, load_gain_grid
-from scenarios.cohort import DEFAULT_SCENARIOS, CohortSpec, run_cohort
+from scenarios.studies.cohort import DEFAULT_SCENARIOS, CohortSpec, run_cohort
 
 
 def _test_grid() -> GainGrid:

@@ -18,9 +18,9 @@ import time
 from pathlib import Path
 
 from lpv_controller_node.gain_grid import DEFAULT_GAIN_GRID_PATH
-from scenarios.closed_loop import simulate
-from scenarios.harness import RUNNER, run_scenario
-from scenarios.schema import load_scenario
+from map_interfaces.scenario import load_scenario
+from scenarios.engine.closed_loop import simulate
+from scenarios.ros.harness import RUNNER, run_scenario
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -8,7 +8,8 @@
   bounds and the design box.
 * :func:`tracking_metrics`: IAE and per-step settling times of one scenario for a controller.
 
-Only :mod:`scenarios.closed_loop`, :mod:`scenarios.schema` and :mod:`scenarios.metrics` are used.
+Only :mod:`scenarios.engine.closed_loop`, :mod:`map_interfaces.scenario` and
+:mod:`scenarios.engine.metrics` are used.
 """
 
 from __future__ import annotations
@@ -43,8 +44,9 @@ def _max_rate(x: np.ndarray, t: np.ndarray) -> float:
 def cohort_rates(n_patients: int = 50, scenario: str = "paper_tracking", controller: str = "pi",
                  gain_grid: GainGrid | None = None) -> list[PatientExposure]:
     """Run ``n_patients`` cohort patients and record their parameter rates and ranges."""
-    from scenarios.closed_loop import patient_coefficients, simulate
-    from scenarios.schema import load_scenario, parse_scenario
+    from map_interfaces.scenario import load_scenario, parse_scenario
+    from map_patient_node.step import patient_coefficients
+    from scenarios.engine.closed_loop import simulate
 
     base = load_scenario(scenario)
     out = []
@@ -110,9 +112,9 @@ class TrackingMetrics:
 def tracking_metrics(controller: str, gain_grid: GainGrid | None = None,
                      scenario: str = "paper_tracking") -> TrackingMetrics:
     """IAE [mmHg s] and per-step settling times [s] (2 mmHg band) of one scenario run."""
-    from scenarios.closed_loop import simulate
-    from scenarios.metrics import compute_metrics
-    from scenarios.schema import load_scenario
+    from map_interfaces.scenario import load_scenario
+    from scenarios.engine.closed_loop import simulate
+    from scenarios.engine.metrics import compute_metrics
 
     sc = load_scenario(scenario)
     res = simulate(sc, controller, gain_grid=gain_grid)

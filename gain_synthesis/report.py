@@ -172,7 +172,7 @@ def _simulation_sections(grid: Any, wb: Any, n_patients: int) -> list[str]:
     from gain_synthesis.exposure import cohort_rates, rate_summary, tracking_metrics
 
     lines = ["## Closed-loop comparison (scenario paper_tracking, simulated now)", "",
-             "`scenarios.closed_loop.simulate(load_scenario('paper_tracking'), ...)`; settling "
+             "`scenarios.engine.closed_loop.simulate(load_scenario('paper_tracking'), ...)`; settling "
              "to a 2 mmHg band per reference step (70->80, 80->90, 90->85 mmHg).", "",
              "| controller | IAE [mmHg s] | settling times [s] | time in 5 mmHg band |",
              "|---|---|---|---|"]

@@ -19,35 +19,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from enum import Enum
 from typing import Protocol
 
 import numpy as np
 
 from lpv_controller_node.gain_grid import GainGrid
-
-
-class ControllerMode(Enum):
-    """Operating mode of a controller (IEC 60601-1-10 style closed-loop modes)."""
-
-    AUTO = "auto"
-    FALLBACK = "fallback"
-    MANUAL = "manual"
-    STOPPED = "stopped"
-
-
-class ControllerConfigError(ValueError):
-    """Invalid controller configuration; the message names the field and the value."""
+from map_interfaces.errors import ControllerConfigError, check_number
+from map_interfaces.values import ControllerMode
 
 
 def _check(name: str, value: float, lo: float | None = None, hi: float | None = None,
            strict_lo: bool = False) -> None:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise ControllerConfigError(f"{name}: must be a finite number, got {value!r}")
-    if lo is not None and (value <= lo if strict_lo else value < lo):
-        raise ControllerConfigError(f"{name}: must be {'>' if strict_lo else '>='} {lo}, got {value!r}")
-    if hi is not None and value > hi:
-        raise ControllerConfigError(f"{name}: must be <= {hi}, got {value!r}")
+    check_number(name, value, lo=lo, hi=hi, lo_open=strict_lo, error=ControllerConfigError)
 
 
 @dataclass(frozen=True)

@@ -42,6 +42,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from map_interfaces.errors import GainGridError
+
 SCHEMA_VERSION = 1
 FILE_KIND = "map-testbed/gain-grid"
 STATE_ORDER = ("x_mmhg", "u_ml_per_h", "x_e_mmhg_s")
@@ -49,10 +51,6 @@ AXIS_NAMES = ("K_mmhg_h_per_ml", "T_s", "tau_s")
 CERTIFICATES = ("none", "design-points", "fine-grid", "whole-box")
 
 DEFAULT_GAIN_GRID_PATH = Path(__file__).resolve().parent / "data" / "default_gain_grid.json"
-
-
-class GainGridError(ValueError):
-    """A gain-grid file or object is invalid; the message names the field and the value."""
 
 
 @dataclass(frozen=True)

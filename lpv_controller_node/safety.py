@@ -30,52 +30,19 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from enum import Enum
 
 from lpv_controller_node.control import (
     ControlInput,
     Controller,
-    ControllerConfigError,
-    ControllerMode,
     ControlOutput,
     LPVController,
     PIController,
 )
+from map_interfaces.errors import ControllerConfigError
+from map_interfaces.scenario import SafetySpec
+from map_interfaces.values import ALARM_PRIORITY, AlarmKind, AlarmPriority, ControllerMode
 
-
-class AlarmPriority(Enum):
-    LOW = "low"
-    MEDIUM = "medium"
-    HIGH = "high"
-
-
-class AlarmKind(Enum):
-    NON_FINITE_MEASUREMENT = "non_finite_measurement"
-    IMPLAUSIBLE_MEASUREMENT = "implausible_measurement"
-    STAMP_OUT_OF_ORDER = "stamp_out_of_order"
-    STAMP_DUPLICATED = "stamp_duplicated"
-    STAMP_IN_FUTURE = "stamp_in_future"
-    SPIKE = "spike"
-    FROZEN_SIGNAL = "frozen_signal"
-    STALE_MEASUREMENT = "stale_measurement"
-    SCHEDULING_OUT_OF_BOX = "scheduling_out_of_box"
-    FALLBACK_SAFE_RATE = "fallback_safe_rate"
-    RECOVERED = "recovered"
-
-
-PRIORITY = {
-    AlarmKind.NON_FINITE_MEASUREMENT: AlarmPriority.MEDIUM,
-    AlarmKind.IMPLAUSIBLE_MEASUREMENT: AlarmPriority.MEDIUM,
-    AlarmKind.STAMP_OUT_OF_ORDER: AlarmPriority.LOW,
-    AlarmKind.STAMP_DUPLICATED: AlarmPriority.LOW,
-    AlarmKind.STAMP_IN_FUTURE: AlarmPriority.LOW,
-    AlarmKind.SPIKE: AlarmPriority.LOW,
-    AlarmKind.FROZEN_SIGNAL: AlarmPriority.HIGH,
-    AlarmKind.STALE_MEASUREMENT: AlarmPriority.HIGH,
-    AlarmKind.SCHEDULING_OUT_OF_BOX: AlarmPriority.LOW,
-    AlarmKind.FALLBACK_SAFE_RATE: AlarmPriority.HIGH,
-    AlarmKind.RECOVERED: AlarmPriority.LOW,
-}
+_DEFAULT = SafetySpec()  # the scenario file format is the one source of the defaults
 
 
 @dataclass(frozen=True)
@@ -90,17 +57,17 @@ class Alarm:
 class SafetyConfig:
     """Thresholds of the measurement checks and the fallback policy (see the module docstring)."""
 
-    plausible_min_mmhg: float = 20.0
-    plausible_max_mmhg: float = 200.0
-    max_rate_mmhg_per_s: float = 10.0
-    spike_confirm_samples: int = 3
-    frozen_samples: int = 30
-    stale_after_s: float = 5.0
+    plausible_min_mmhg: float = _DEFAULT.plausible_min_mmhg
+    plausible_max_mmhg: float = _DEFAULT.plausible_max_mmhg
+    max_rate_mmhg_per_s: float = _DEFAULT.max_rate_mmhg_per_s
+    spike_confirm_samples: int = _DEFAULT.spike_confirm_samples
+    frozen_samples: int = _DEFAULT.frozen_samples
+    stale_after_s: float = _DEFAULT.stale_after_s
     future_tolerance_s: float = 1e-6
-    hold_cap_ml_per_h: float = 60.0
-    hold_time_s: float = 120.0
-    safe_rate_ml_per_h: float = 20.0
-    recovery_samples: int = 10
+    hold_cap_ml_per_h: float = _DEFAULT.hold_cap_ml_per_h
+    hold_time_s: float = _DEFAULT.hold_time_s
+    safe_rate_ml_per_h: float = _DEFAULT.safe_rate_ml_per_h
+    recovery_samples: int = _DEFAULT.recovery_samples
 
     def __post_init__(self) -> None:
         checks = {
@@ -196,7 +163,7 @@ class SupervisedController:
         self._set_mode(t_s, ControllerMode.STOPPED, reason)
 
     def _alarm(self, t_s: float, kind: AlarmKind, message: str) -> None:
-        self._s.alarms.append(Alarm(t_s, kind, PRIORITY[kind], message))
+        self._s.alarms.append(Alarm(t_s, kind, ALARM_PRIORITY[kind], message))
 
     def _set_mode(self, t_s: float, mode: ControllerMode, reason: str) -> None:
         if mode is not self.mode:

@@ -10,7 +10,7 @@
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
-  <exec_depend>scenarios</exec_depend>
+  <exec_depend>map_interfaces</exec_depend>
   <export>
     <build_type>ament_python</build_type>
   </export>

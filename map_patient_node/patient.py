@@ -26,116 +26,28 @@ for the default 0.25 s substep, O(max_substep_s^2) (see tests/map_patient_node).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
 from scipy.linalg import expm
 
+from map_interfaces.errors import PatientConfigError, check_number
+from map_interfaces.scenario import PatientSpec
+from map_interfaces.values import SchedulingParameters
+from map_patient_node.coefficients import PatientCoefficients
 from map_patient_node.history import PumpHistory, plant_substep
-
-__all__ = [
-    "ConstantParameters",
-    "Measurement",
-    "Patient",
-    "PatientCoefficients",
-    "PatientConfig",
-    "PatientConfigError",
-    "SchedulingParameters",
-    "TABLE_I_RANGES",
-    "draw_cohort",
-    "patient_rngs",
-    "seed_sequence_rngs",
-]
 
 SECONDS_PER_HOUR = 3600.0
 
-#: Table I of the paper: uniform ranges of the coefficients of (24a-c), in field order.
-TABLE_I_RANGES: dict[str, tuple[float, float]] = {
-    "a_k_s": (500.0, 600.0),
-    "k0_mmhg_h_per_ml": (0.1, 1.0),
-    "k1_h_per_ml": (0.002, 0.007),
-    "b_T_h_per_ml": (1e-4, 3e-4),
-    "a_tau1_s": (5.0, 15.0),
-    "a_tau2_s2": (5.0, 15.0),
-    "b_tau1_s": (80.0, 120.0),
-}
+#: Defaults of the patient configuration: the scenario file format is their one source.
+_DEFAULT = PatientSpec()
 
 
-class PatientConfigError(ValueError):
-    """Invalid patient configuration; the message names the field and the offending value."""
-
-
-def _real(name: str, value: object, *, lo: float | None = None, lo_open: bool = False,
-          hi: float | None = None) -> float:
-    """Return ``value`` as a finite float within the bounds, else raise PatientConfigError."""
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise PatientConfigError(f"{name}={value!r}: expected a real number")
-    v = float(value)
-    if not math.isfinite(v):
-        raise PatientConfigError(f"{name}={value!r}: must be finite")
-    if lo is not None and (v < lo or (lo_open and v == lo)):
-        raise PatientConfigError(f"{name}={value!r}: must be {'>' if lo_open else '>='} {lo}")
-    if hi is not None and v > hi:
-        raise PatientConfigError(f"{name}={value!r}: must be <= {hi}")
-    return v
-
-
-def _set_checked(obj: object, name: str, *, lo: float | None = None, lo_open: bool = False,
-                 hi: float | None = None) -> None:
+def _set_checked(obj: object, name: str, *, lo: float | None = None, lo_open: bool = False) -> None:
     """Validate field ``name`` of a frozen dataclass and store it as a float."""
-    object.__setattr__(obj, name, _real(name, getattr(obj, name), lo=lo, lo_open=lo_open, hi=hi))
-
-
-@dataclass(frozen=True)
-class PatientCoefficients:
-    """Random coefficients of the parameter laws (24a-c), distributed as in Table I.
-
-    Parameters
-    ----------
-    a_k_s : time constant a_k of the K law (24a) [s], U(500, 600).
-    k0_mmhg_h_per_ml : K at zero infusion, k0 (24a) [mmHg h/ml], U(0.1, 1).
-    k1_h_per_ml : rate sensitivity k1 of the K law (24a) [h/ml], U(0.002, 0.007).
-    b_T_h_per_ml : slope b_T of the T law (24b) [h/ml]: T [s] grows by b_T times the integral of
-        u [ml/h] over t [s] (that integral has unit ml s/h, so b_T has unit s/(ml s/h) = h/ml);
-        U(1e-4, 3e-4).
-    a_tau1_s : a_tau,1 of the tau law (24c) [s], U(5, 15).
-    a_tau2_s2 : a_tau,2 of the tau law (24c) [s^2], U(5, 15).
-    b_tau1_s : b_tau,1 of the tau law (24c) [s], U(80, 120).
-
-    Values outside Table I are accepted (cohort studies may need them); they must be finite,
-    ``a_k_s``, ``k0_mmhg_h_per_ml``, ``a_tau2_s2`` > 0 and the others >= 0.
-    """
-
-    a_k_s: float
-    k0_mmhg_h_per_ml: float
-    k1_h_per_ml: float
-    b_T_h_per_ml: float
-    a_tau1_s: float
-    a_tau2_s2: float
-    b_tau1_s: float
-
-    def __post_init__(self) -> None:
-        for f in fields(self):
-            strictly_positive = f.name in ("a_k_s", "k0_mmhg_h_per_ml", "a_tau2_s2")
-            _set_checked(self, f.name, lo=0.0, lo_open=strictly_positive)
-
-    @classmethod
-    def draw(cls, rng: np.random.Generator) -> PatientCoefficients:
-        """Draw one patient from Table I (uniform), in the fixed order of the fields.
-
-        Parameters
-        ----------
-        rng : generator consumed by exactly seven scalar ``uniform`` draws.
-        """
-        return cls(**{name: float(rng.uniform(lo, hi))
-                      for name, (lo, hi) in TABLE_I_RANGES.items()})
-
-    @classmethod
-    def nominal(cls) -> PatientCoefficients:
-        """Table I midpoints: 550 s, 0.55 mmHg h/ml, 0.0045 h/ml, 2e-4 h/ml, 10 s, 10 s^2, 100 s."""
-        # rounded so that the midpoints are the decimal literals (0.0045, not 0.0045000000000000005)
-        return cls(**{name: round(0.5 * (lo + hi), 12) for name, (lo, hi) in TABLE_I_RANGES.items()})
+    object.__setattr__(obj, name, check_number(name, getattr(obj, name), lo=lo, lo_open=lo_open,
+                                               error=PatientConfigError))
 
 
 @dataclass(frozen=True)
@@ -181,13 +93,13 @@ class PatientConfig:
     """
 
     coefficients: PatientCoefficients = field(default_factory=PatientCoefficients.nominal)
-    baseline_map_mmhg: float = 70.0
-    T0_s: float = 150.0
-    T_min_s: float = 100.0
-    T_max_s: float = 400.0
-    tau_law_rate_unit: Literal["ml_per_s", "ml_per_h"] = "ml_per_s"
-    tau_max_s: float | None = 70.0
-    delay_scale: float = 1.0
+    baseline_map_mmhg: float = _DEFAULT.baseline_map_mmhg
+    T0_s: float = _DEFAULT.T0_s
+    T_min_s: float = _DEFAULT.T_min_s
+    T_max_s: float = _DEFAULT.T_max_s
+    tau_law_rate_unit: Literal["ml_per_s", "ml_per_h"] = _DEFAULT.tau_law_rate_unit
+    tau_max_s: float | None = _DEFAULT.tau_max_s
+    delay_scale: float = _DEFAULT.delay_scale
     constant_parameters: ConstantParameters | None = None
     noise_intensity_mmhg2_s: float = 0.0
     max_substep_s: float = 0.25
@@ -215,15 +127,6 @@ class PatientConfig:
                                      "expected ConstantParameters or None")
         _set_checked(self, "noise_intensity_mmhg2_s", lo=0.0)
         _set_checked(self, "max_substep_s", lo=0.0, lo_open=True)
-
-
-@dataclass(frozen=True)
-class SchedulingParameters:
-    """True scheduling parameters rho = [K, T, tau] of (22) at one instant."""
-
-    K_mmhg_h_per_ml: float
-    T_s: float
-    tau_s: float
 
 
 @dataclass(frozen=True)
@@ -493,41 +396,3 @@ class Patient:
             "rate_ml_per_h": self.rate_ml_per_h,
             "history_breakpoints": float(len(self._history)),
         }
-
-
-def _child(ss: np.random.SeedSequence, i: int) -> np.random.SeedSequence:
-    """The ``i``-th child of ``ss`` as ``ss.spawn`` would make it, without mutating ``ss``."""
-    return np.random.SeedSequence(ss.entropy, spawn_key=(*ss.spawn_key, i), pool_size=ss.pool_size)
-
-
-def seed_sequence_rngs(ss: np.random.SeedSequence
-                       ) -> tuple[np.random.Generator, np.random.Generator]:
-    """(coefficient_rng, noise_rng) from the first two children of ``ss`` (``ss`` not mutated)."""
-    return np.random.default_rng(_child(ss, 0)), np.random.default_rng(_child(ss, 1))
-
-
-def patient_rngs(seed: int) -> tuple[np.random.Generator, np.random.Generator]:
-    """(coefficient_rng, noise_rng) from ``np.random.SeedSequence(seed).spawn(2)``.
-
-    Parameters
-    ----------
-    seed : non-negative integer seed of the patient.
-    """
-    return seed_sequence_rngs(np.random.SeedSequence(seed))
-
-
-def draw_cohort(n: int, seed: int) -> list[tuple[PatientCoefficients, np.random.SeedSequence]]:
-    """Draw ``n`` patients from Table I, reproducibly and prefix-stably.
-
-    Patient ``i`` uses child ``i`` of ``SeedSequence(seed)``; its coefficients come from that
-    child's first child stream and its noise should come from the second
-    (``seed_sequence_rngs(child)[1]``), so patient ``i`` is the same whatever ``n``.
-
-    Returns
-    -------
-    ``[(coefficients, child_seed_sequence), ...]`` of length ``n``.
-    """
-    if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 0:
-        raise ValueError(f"n={n!r}: must be a non-negative integer")
-    children = np.random.SeedSequence(seed).spawn(int(n))
-    return [(PatientCoefficients.draw(seed_sequence_rngs(ch)[0]), ch) for ch in children]

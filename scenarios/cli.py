@@ -14,22 +14,19 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from lpv_controller_node.control import ControllerConfigError
-from lpv_controller_node.gain_grid import GainGridError
-from map_patient_node.patient import PatientConfigError
-from scenarios.schema import ScenarioError, load_scenario
+from map_interfaces.errors import MapTestbedConfigError
+from map_interfaces.scenario import load_scenario
 
 # Modules that add subcommands through ``add_subcommands(subparsers)``.
-_PLUGINS = ("gain_synthesis.cli", "scenarios.ros_cli", "scenarios.cohort_cli")
-USER_ERRORS = (ScenarioError, GainGridError, ControllerConfigError, PatientConfigError)
+_PLUGINS = ("gain_synthesis.cli", "scenarios.ros.commands", "scenarios.studies.cohort_cli")
 
 
 def simulate_to_folder(scenario_path: str, controller_kind: str, out_dir: Path, *,
                        duration_s: float | None = None, seed: int | None = None,
                        show_progress: bool = True) -> int:
     """Run one scenario in-process and write its result folder; return an exit code."""
-    from scenarios.closed_loop import simulate
-    from scenarios.results import ResultWriter
+    from scenarios.engine.closed_loop import simulate
+    from scenarios.engine.results import ResultWriter
 
     scenario = load_scenario(scenario_path)
     overrides: dict[str, object] = {}
@@ -70,7 +67,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from scenarios.report import write_comparison
+    from scenarios.engine.report import write_comparison
 
     for d in args.run_dirs:
         if not (Path(d) / "manifest.json").exists():
@@ -83,7 +80,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 def _cmd_faults(args: argparse.Namespace) -> int:
-    from scenarios.fault_table import run_fault_table
+    from scenarios.studies.fault_table import run_fault_table
 
     outcomes = run_fault_table(args.out, ros=args.ros,
                                progress=lambda what: print(f"... {what}", file=sys.stderr,
@@ -152,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         code: int = args.func(args)
-    except USER_ERRORS as exc:
+    except MapTestbedConfigError as exc:
         print(f"map-testbed {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

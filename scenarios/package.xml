@@ -11,6 +11,9 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>map_interfaces</exec_depend>
+  <exec_depend>map_patient_node</exec_depend>
+  <exec_depend>lpv_controller_node</exec_depend>
   <export>
     <build_type>ament_python</build_type>
   </export>

@@ -13,8 +13,6 @@ from scipy.signal import cont2discrete
 from lpv_controller_node.control import (
     ControlInput,
     ControllerConfig,
-    ControllerConfigError,
-    ControllerMode,
     LPVController,
     ManualController,
     ManualProgram,
@@ -24,6 +22,8 @@ from lpv_controller_node.control import (
     make_controller,
 )
 from lpv_controller_node.gain_grid import GainGrid
+from map_interfaces.errors import ControllerConfigError
+from map_interfaces.values import ControllerMode
 
 
 def constant_grid(gain: tuple[float, float, float], Lambda: float = 50.0,

@@ -12,7 +12,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.interpolate import RegularGridInterpolator
 
-from lpv_controller_node.gain_grid import GainGrid, GainGridError, load_gain_grid, save_gain_grid
+from lpv_controller_node.gain_grid import GainGrid, load_gain_grid, save_gain_grid
+from map_interfaces.errors import GainGridError
 
 
 def random_grid(rng: np.random.Generator, shape: tuple[int, int, int]) -> GainGrid:

@@ -10,12 +10,12 @@ from hypothesis import strategies as st
 
 from lpv_controller_node.control import (
     ControlInput,
-    ControllerConfigError,
-    ControllerMode,
     PIController,
     PIGains,
 )
-from lpv_controller_node.safety import AlarmKind, SafetyConfig, SupervisedController
+from lpv_controller_node.safety import SafetyConfig, SupervisedController
+from map_interfaces.errors import ControllerConfigError
+from map_interfaces.values import AlarmKind, ControllerMode
 
 
 def sup(**cfg: float) -> SupervisedController:

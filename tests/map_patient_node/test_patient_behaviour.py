@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from map_patient_node.patient import Patient, PatientCoefficients, PatientConfig
+from map_patient_node.coefficients import PatientCoefficients
+from map_patient_node.patient import Patient, PatientConfig
 
 NOMINAL = PatientCoefficients.nominal()
 

@@ -10,16 +10,15 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from map_patient_node.patient import (
-    TABLE_I_RANGES,
-    ConstantParameters,
+from map_interfaces.errors import PatientConfigError
+from map_interfaces.paper import TABLE_I_RANGES
+from map_patient_node.coefficients import (
     PatientCoefficients,
-    PatientConfig,
-    PatientConfigError,
     draw_cohort,
     patient_rngs,
     seed_sequence_rngs,
 )
+from map_patient_node.patient import ConstantParameters, PatientConfig
 
 NON_FINITE = st.sampled_from([math.nan, math.inf, -math.inf])
 NOT_A_NUMBER = st.sampled_from(["1.0", None, True, [1.0]])

@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from map_patient_node.patient import Patient, PatientCoefficients, PatientConfig
+from map_patient_node.coefficients import PatientCoefficients
+from map_patient_node.patient import Patient, PatientConfig
 
 RTOL = ATOL = 1e-11
 

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from scenarios.cli import main
-from scenarios.results import read_timeseries
+from scenarios.engine.results import read_timeseries
 
 REQUIRED_COLUMNS = {"t_s", "map_mmhg", "map_true_mmhg", "reference_mmhg", "infusion_ml_per_h",
                     "K_mmhg_h_per_ml", "T_s", "tau_s"}

@@ -1,0 +1,436 @@
+"""The wire: QoS profiles, stamps, and one encode/decode pair per topic (imports rclpy messages).
+
+=========================  ==============================  ==========================  ==========
+topic (relative)           type                            publisher                   QoS
+=========================  ==============================  ==========================  ==========
+``/clock``                 rosgraph_msgs/Clock             scenario_runner_node        CLOCK
+``scenario/step``          sensor_msgs/JointState          scenario_runner_node        STEP
+``map``                    sensor_msgs/FluidPressure [Pa]  map_patient_node            STEP
+``scheduling``             sensor_msgs/JointState          map_patient_node            STEP
+``patient/truth``          sensor_msgs/JointState          map_patient_node            STEP
+``infusion_rate``          sensor_msgs/JointState          lpv_controller_node         COMMAND
+``controller/status``      diagnostic_msgs/DiagnosticArray lpv_controller_node         STEP
+``controller/mode``        diagnostic_msgs/DiagnosticArray lpv_controller_node         EVENT
+``controller/operator``    diagnostic_msgs/KeyValue        operator (any)              COMMAND
+``pump/status``            diagnostic_msgs/DiagnosticArray map_patient_node (pump)     STEP
+``alarms``                 diagnostic_msgs/DiagnosticArray controller and pump         EVENT
+``scenario/command_timeout`` sensor_msgs/JointState        scenario_runner_node        STEP
+``patient/info`` ...       diagnostic_msgs/DiagnosticArray each node (readiness)       INFO
+=========================  ==============================  ==========================  ==========
+
+Stamps are integer nanoseconds (:mod:`map_interfaces.stamps`). Content types and key constants are in
+:mod:`map_interfaces.messages`; ``tests/map_interfaces/test_wire.py`` round-trips every pair.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import FluidPressure, JointState
+
+from map_interfaces import names
+from map_interfaces.messages import (
+    COMMAND_TIMEOUT_NAMES,
+    INFUSION_NAMES,
+    RESENT_PREFIX,
+    SCHEDULING_NAMES,
+    STEP_NAMES,
+    TRUTH_NAMES,
+    AlarmEvent,
+    ControllerInfo,
+    ControllerStatus,
+    InfusionCommand,
+    MapSample,
+    ModeEvent,
+    OperatorRequest,
+    PatientInfo,
+    PumpStatus,
+    RunnerInfo,
+    StepCommand,
+    Truth,
+)
+from map_interfaces.stamps import MAX_STAMP_NS
+from map_interfaces.units import MMHG_TO_PA, pa_to_mmhg
+from map_interfaces.values import AlarmPriority, ControllerMode, SchedulingParameters
+
+# --------------------------------------------------------------------------------------------
+# QoS: one profile per kind of topic (docs/ros.md explains each choice).
+# --------------------------------------------------------------------------------------------
+#: Per-step data (inputs, measurements, status): reliable, volatile (no replay to late joiners).
+#: Lockstep keeps at most a few samples in flight, so depth 100 never overflows.
+STEP_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                      history=HistoryPolicy.KEEP_LAST, durability=DurabilityPolicy.VOLATILE)
+#: Commands to the pump: reliable and VOLATILE - a late joiner must never receive an old rate.
+COMMAND_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                         history=HistoryPolicy.KEEP_LAST, durability=DurabilityPolicy.VOLATILE)
+#: /clock: reliable writer so a reliable recorder can match; nodes' time sources read it best
+#: effort, depth 1 (rclpy's TimeSource), which is compatible.
+CLOCK_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                       history=HistoryPolicy.KEEP_LAST, durability=DurabilityPolicy.VOLATILE)
+#: Latched readiness / configuration / final state: the last sample is kept for late joiners.
+INFO_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                      history=HistoryPolicy.KEEP_LAST, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: Events (mode transitions with their reason, alarms): latched with history, so a late joiner
+#: (an operator console, a restarted recorder) gets the last 200 events, not just the last one.
+EVENT_QOS = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE,
+                       history=HistoryPolicy.KEEP_LAST,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: Recorder and lockstep subscriptions: KEEP_ALL so that nothing is dropped under a burst.
+RECORDER_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                          history=HistoryPolicy.KEEP_ALL, durability=DurabilityPolicy.VOLATILE)
+#: Recorder subscription for the latched topics (receives the retained sample).
+RECORDER_INFO_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                               history=HistoryPolicy.KEEP_LAST,
+                               durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+#: Type and publisher QoS of every topic (the recorder's channel metadata, the topic table).
+TOPICS: dict[str, tuple[Any, QoSProfile]] = {
+    names.CLOCK_TOPIC: (Clock, CLOCK_QOS),
+    names.STEP_TOPIC: (JointState, STEP_QOS),
+    names.MAP_TOPIC: (FluidPressure, STEP_QOS),
+    names.SCHEDULING_TOPIC: (JointState, STEP_QOS),
+    names.TRUTH_TOPIC: (JointState, STEP_QOS),
+    names.INFUSION_TOPIC: (JointState, COMMAND_QOS),
+    names.CONTROLLER_STATUS_TOPIC: (DiagnosticArray, STEP_QOS),
+    names.CONTROLLER_MODE_TOPIC: (DiagnosticArray, EVENT_QOS),
+    names.OPERATOR_TOPIC: (KeyValue, COMMAND_QOS),
+    names.PUMP_STATUS_TOPIC: (DiagnosticArray, STEP_QOS),
+    names.ALARMS_TOPIC: (DiagnosticArray, EVENT_QOS),
+    names.COMMAND_TIMEOUT_TOPIC: (JointState, STEP_QOS),
+    names.PATIENT_INFO_TOPIC: (DiagnosticArray, INFO_QOS),
+    names.CONTROLLER_INFO_TOPIC: (DiagnosticArray, INFO_QOS),
+    names.RUNNER_INFO_TOPIC: (DiagnosticArray, INFO_QOS),
+}
+
+LEVEL_OK = 0
+LEVEL_WARN = 1
+LEVEL_ERROR = 2
+LEVEL_STALE = 3
+
+# --------------------------------------------------------------------------------------------
+# Sim time and stamps.
+# --------------------------------------------------------------------------------------------
+def time_msg(ns: int) -> Time:
+    """``builtin_interfaces/Time`` for ``ns`` nanoseconds of sim time.
+
+    ``sec`` is an int32 on the wire: a stamp outside [0, 2**31 s) would wrap silently, so it is
+    refused (ValueError).
+    """
+    if not 0 <= ns < MAX_STAMP_NS:
+        raise ValueError(f"stamp {ns} ns outside [0, 2**31 s)")
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def stamp_ns(stamp: Time) -> int:
+    """Integer nanoseconds of a ``builtin_interfaces/Time``."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def header_ns(msg: Any) -> int:
+    """Integer nanoseconds of a message's ``header.stamp``."""
+    return stamp_ns(msg.header.stamp)
+
+
+def encode_clock(ns: int) -> Clock:
+    return Clock(clock=time_msg(ns))
+
+
+def decode_clock(msg: Clock) -> int:
+    return stamp_ns(msg.clock)
+
+
+# --------------------------------------------------------------------------------------------
+# Generic layouts: JointState as a named float vector, DiagnosticArray as one key/value status.
+# --------------------------------------------------------------------------------------------
+def joint_state(ns: int, labels: Sequence[str], values: Sequence[float]) -> JointState:
+    """A ``sensor_msgs/JointState`` used as a named float64 vector (``name`` / ``position``)."""
+    msg = JointState()
+    msg.header.stamp = time_msg(ns)
+    msg.name = list(labels)
+    msg.position = [float(v) for v in values]
+    return msg
+
+
+def named_values(msg: JointState) -> dict[str, float]:
+    """``name -> position`` of a JointState used as a named vector."""
+    return dict(zip(msg.name, msg.position, strict=False))
+
+
+def _kv_text(value: object) -> str:
+    if isinstance(value, float):
+        return repr(value)  # repr round-trips a double exactly
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return str(value)
+
+
+def diagnostic(ns: int, name: str, level: int, message: str,
+               values: Mapping[str, object], hardware_id: str = "") -> DiagnosticArray:
+    """A one-status ``diagnostic_msgs/DiagnosticArray`` (floats written with ``repr``: exact)."""
+    arr = DiagnosticArray()
+    arr.header.stamp = time_msg(ns)
+    status = DiagnosticStatus(level=bytes([level]), name=name, message=message,
+                              hardware_id=hardware_id)
+    status.values = [KeyValue(key=k, value=_kv_text(v)) for k, v in values.items()]
+    arr.status = [status]
+    return arr
+
+
+def diagnostic_values(msg: DiagnosticArray) -> dict[str, str]:
+    """``key -> value`` of the first status of a DiagnosticArray (empty if none)."""
+    if not msg.status:
+        return {}
+    return {kv.key: kv.value for kv in msg.status[0].values}
+
+
+def diagnostic_level(msg: DiagnosticArray) -> int:
+    """Level of the first status (STALE when there is none)."""
+    if not msg.status:
+        return LEVEL_STALE
+    lvl = msg.status[0].level
+    return lvl[0] if isinstance(lvl, bytes | bytearray) else int(lvl)
+
+
+def parse_bool(text: str) -> bool:
+    return text.strip().lower() in ("true", "1", "yes")
+
+
+def _float(values: Mapping[str, str], key: str) -> float:
+    return float(values.get(key, "nan"))
+
+
+# --------------------------------------------------------------------------------------------
+# MAP: mmHg at the edge, Pa on the wire.
+# --------------------------------------------------------------------------------------------
+def mmhg_to_pa_exact(map_mmhg: float) -> float:
+    """Pressure [Pa] for ``map_mmhg`` [mmHg], chosen so that ``pa / MMHG_TO_PA`` gives it back.
+
+    ``(x * c) / c == x`` fails for about 4 % of doubles. Among the doubles next to ``x * c`` we
+    pick one that decodes to ``x`` exactly. One exists whenever the Pa spacing is finer than the
+    mmHg spacing, i.e. when the mantissa of ``x`` (``x / 2**floor(log2 x)``) is below
+    ``2**8 / c`` = 1.9202: every MAP in [64, 122.9) mmHg and most elsewhere, but *not* always
+    in the bands [122.9, 128), [61.4, 64), [30.7, 32), ... mmHg, where about half of the values
+    get the plain product (1 ulp off after decoding; tests/map_interfaces/test_wire.py). Samples
+    in [64, 122.9) mmHg - all the controller integrates in the shipped scenarios - are therefore
+    bit-identical across processes; a spike artifact above that is off by at most 1 ulp.
+    """
+    pa = map_mmhg * MMHG_TO_PA
+    if not math.isfinite(pa) or pa / MMHG_TO_PA == map_mmhg:
+        return pa
+    lo = hi = pa
+    for _ in range(4):
+        lo = math.nextafter(lo, -math.inf)
+        hi = math.nextafter(hi, math.inf)
+        for cand in (lo, hi):
+            if cand / MMHG_TO_PA == map_mmhg:
+                return cand
+    return pa
+
+
+def encode_map(sample: MapSample) -> FluidPressure:
+    """Measured MAP as ``sensor_msgs/FluidPressure`` [Pa]; ``variance`` 0 = unknown (REP 145).
+
+    A re-sent sample (delivered at a later step than it was acquired) says so in
+    ``header.frame_id`` (``RESENT_PREFIX`` + the delivery step's stamp).
+    """
+    msg = FluidPressure()
+    msg.header.stamp = time_msg(sample.stamp_ns)
+    msg.header.frame_id = ("" if sample.delivery_ns == sample.stamp_ns
+                           else f"{RESENT_PREFIX}{sample.delivery_ns}")
+    msg.fluid_pressure = mmhg_to_pa_exact(sample.map_mmhg)
+    msg.variance = 0.0
+    return msg
+
+
+def delivery_ns(msg: Any) -> int:
+    """Lockstep key of a per-step message: its stamp, or the step a re-sent sample belongs to."""
+    fid = str(msg.header.frame_id)
+    if fid.startswith(RESENT_PREFIX):
+        try:
+            return int(fid[len(RESENT_PREFIX):])
+        except ValueError:
+            return -1
+    return header_ns(msg)
+
+
+def decode_map(msg: FluidPressure) -> MapSample:
+    return MapSample(header_ns(msg), delivery_ns(msg), pa_to_mmhg(msg.fluid_pressure))
+
+
+# --------------------------------------------------------------------------------------------
+# JointState topics.
+# --------------------------------------------------------------------------------------------
+def encode_step(ns: int, step: StepCommand) -> JointState:
+    return joint_state(ns, STEP_NAMES, (step.reference_mmhg, step.output_disturbance_mmhg,
+                                        float(step.step_index)))
+
+
+def decode_step(msg: JointState) -> StepCommand:
+    """A malformed message (missing names) decodes to NaN: the consumers' conservative path."""
+    v = named_values(msg)
+    return StepCommand(v.get(STEP_NAMES[0], math.nan), v.get(STEP_NAMES[1], math.nan),
+                       int(v.get(STEP_NAMES[2], -1)))
+
+
+def encode_scheduling(ns: int, rho: SchedulingParameters) -> JointState:
+    return joint_state(ns, SCHEDULING_NAMES, (rho.K_mmhg_h_per_ml, rho.T_s, rho.tau_s))
+
+
+def decode_scheduling(msg: JointState) -> SchedulingParameters:
+    v = named_values(msg)
+    return SchedulingParameters(*(v.get(n, math.nan) for n in SCHEDULING_NAMES))
+
+
+def encode_truth(ns: int, truth: Truth) -> JointState:
+    return joint_state(ns, TRUTH_NAMES, (truth.t_s, truth.map_true_mmhg,
+                                         truth.output_disturbance_mmhg, truth.K_mmhg_h_per_ml,
+                                         truth.T_s, truth.tau_s))
+
+
+def decode_truth(msg: JointState) -> Truth:
+    v = named_values(msg)
+    return Truth(*(v.get(n, math.nan) for n in TRUTH_NAMES))
+
+
+def encode_infusion(ns: int, command: InfusionCommand) -> JointState:
+    """The pump command; ``header.frame_id`` carries the commander token."""
+    msg = joint_state(ns, INFUSION_NAMES, (command.rate_ml_per_h,))
+    msg.header.frame_id = command.token
+    return msg
+
+
+def decode_infusion(msg: JointState) -> InfusionCommand:
+    return InfusionCommand(named_values(msg).get(INFUSION_NAMES[0], math.nan),
+                           str(msg.header.frame_id))
+
+
+def encode_command_timeout(ns: int, step_index: int) -> JointState:
+    return joint_state(ns, COMMAND_TIMEOUT_NAMES, (float(step_index),))
+
+
+def decode_command_timeout(msg: JointState) -> int:
+    return int(named_values(msg).get(COMMAND_TIMEOUT_NAMES[0], -1))
+
+
+# --------------------------------------------------------------------------------------------
+# DiagnosticArray topics.
+# --------------------------------------------------------------------------------------------
+MODE_LEVEL = {ControllerMode.AUTO.value: LEVEL_OK, ControllerMode.MANUAL.value: LEVEL_OK,
+              ControllerMode.FALLBACK.value: LEVEL_WARN, ControllerMode.STOPPED.value: LEVEL_ERROR}
+PRIORITY_LEVEL = {AlarmPriority.HIGH.value: LEVEL_ERROR, AlarmPriority.MEDIUM.value: LEVEL_WARN}
+PUMP_STATUS_NAME = "pump"
+
+
+def encode_controller_status(ns: int, s: ControllerStatus) -> DiagnosticArray:
+    return diagnostic(ns, names.CONTROLLER_NODE, MODE_LEVEL.get(s.mode, LEVEL_WARN), s.mode, {
+        "mode": s.mode, "rate_ml_per_h": s.rate_ml_per_h, "u_a_ml_per_h": s.u_a_ml_per_h,
+        "x_e_mmhg_s": s.x_e_mmhg_s, "saturated": s.saturated,
+        "scheduling_clamped": s.scheduling_clamped, "measurement_valid": s.measurement_valid,
+        "alarms": s.alarms, "controller": s.controller})
+
+
+def decode_controller_status(msg: DiagnosticArray) -> ControllerStatus:
+    v = diagnostic_values(msg)
+    return ControllerStatus(
+        mode=v.get("mode", ""), rate_ml_per_h=_float(v, "rate_ml_per_h"),
+        u_a_ml_per_h=_float(v, "u_a_ml_per_h"), x_e_mmhg_s=_float(v, "x_e_mmhg_s"),
+        saturated=parse_bool(v.get("saturated", "")),
+        scheduling_clamped=parse_bool(v.get("scheduling_clamped", "")),
+        measurement_valid=parse_bool(v.get("measurement_valid", "")),
+        alarms=v.get("alarms", ""), controller=v.get("controller", ""))
+
+
+def encode_mode(ns: int, e: ModeEvent) -> DiagnosticArray:
+    return diagnostic(ns, names.CONTROLLER_NODE, MODE_LEVEL.get(e.mode, LEVEL_WARN), e.mode, {
+        "mode": e.mode, "reason": e.reason, "t_s": e.t_s, "previous": e.previous,
+        "controller": e.controller})
+
+
+def decode_mode(msg: DiagnosticArray) -> ModeEvent:
+    v = diagnostic_values(msg)
+    return ModeEvent(v.get("mode", ""), v.get("reason", ""), _float(v, "t_s"),
+                     v.get("previous", ""), v.get("controller", ""))
+
+
+def encode_operator(r: OperatorRequest) -> KeyValue:
+    return KeyValue(key=r.key, value=r.value)
+
+
+def decode_operator(msg: KeyValue) -> OperatorRequest:
+    """Keys are case-insensitive and stripped (a console may type ``Manual``)."""
+    return OperatorRequest(msg.key.strip().lower(), msg.value.strip())
+
+
+def encode_pump_status(ns: int, p: PumpStatus) -> DiagnosticArray:
+    return diagnostic(ns, PUMP_STATUS_NAME, LEVEL_OK if not p.alarms else LEVEL_WARN, p.state, {
+        "state": p.state, "commanded_ml_per_h": p.commanded_ml_per_h,
+        "rate_ml_per_h": p.rate_ml_per_h, "delivered_ml_per_h": p.delivered_ml_per_h,
+        "alarms": p.alarms, "faults": p.faults, "stale_commands": p.stale_commands,
+        "intruder_messages": p.intruder_messages})
+
+
+def decode_pump_status(msg: DiagnosticArray) -> PumpStatus:
+    v = diagnostic_values(msg)
+    return PumpStatus(v.get("state", ""), _float(v, "commanded_ml_per_h"),
+                      _float(v, "rate_ml_per_h"), _float(v, "delivered_ml_per_h"),
+                      v.get("alarms", ""), v.get("faults", ""),
+                      int(v.get("stale_commands", "0")), int(v.get("intruder_messages", "0")))
+
+
+def encode_alarm(ns: int, a: AlarmEvent) -> DiagnosticArray:
+    """One alarm on ``alarms``: status name = kind, level from the priority (high = ERROR)."""
+    return diagnostic(ns, a.kind, PRIORITY_LEVEL.get(a.priority, LEVEL_OK), a.message, {
+        "kind": a.kind, "priority": a.priority, "t_s": a.t_s, "source": a.source})
+
+
+def decode_alarm(msg: DiagnosticArray) -> AlarmEvent:
+    v = diagnostic_values(msg)
+    return AlarmEvent(v.get("kind", ""), v.get("priority", ""), _float(v, "t_s"),
+                      v.get("source", ""), msg.status[0].message if msg.status else "")
+
+
+def encode_patient_info(level: int, i: PatientInfo) -> DiagnosticArray:
+    return diagnostic(0, names.PATIENT_NODE, level, i.state, {
+        "state": i.state, "scenario_name": i.scenario_name, "seed": i.seed,
+        "control_period_s": i.control_period_s, "n_steps_done": i.n_steps_done,
+        "commander_token": i.commander_token, "scenario_json": i.scenario_json})
+
+
+def decode_patient_info(msg: DiagnosticArray) -> PatientInfo:
+    v = diagnostic_values(msg)
+    return PatientInfo(v.get("state", ""), v.get("scenario_name", ""), int(v.get("seed", "-1")),
+                       _float(v, "control_period_s"), int(v.get("n_steps_done", "0")),
+                       v.get("commander_token", ""), v.get("scenario_json", ""))
+
+
+def encode_controller_info(level: int, i: ControllerInfo) -> DiagnosticArray:
+    return diagnostic(0, names.CONTROLLER_NODE, level, i.state, {
+        "state": i.state, "controller": i.controller, "scenario_name": i.scenario_name,
+        "control_period_s": i.control_period_s, "n_steps_done": i.n_steps_done,
+        "commander_token": i.commander_token, "scenario_json": i.scenario_json})
+
+
+def decode_controller_info(msg: DiagnosticArray) -> ControllerInfo:
+    v = diagnostic_values(msg)
+    return ControllerInfo(v.get("state", ""), v.get("controller", ""), v.get("scenario_name", ""),
+                          _float(v, "control_period_s"), int(v.get("n_steps_done", "0")),
+                          v.get("commander_token", ""), v.get("scenario_json", ""))
+
+
+def encode_runner_info(ns: int, level: int, i: RunnerInfo) -> DiagnosticArray:
+    values: dict[str, object] = {"state": i.state, "scenario_name": i.scenario_name}
+    if i.n_steps_done >= 0:
+        values.update(reason=i.reason, n_steps_done=i.n_steps_done)
+    return diagnostic(ns, names.RUNNER_NODE, level, i.state, values)
+
+
+def decode_runner_info(msg: DiagnosticArray) -> RunnerInfo:
+    v = diagnostic_values(msg)
+    return RunnerInfo(v.get("state", ""), v.get("scenario_name", ""), v.get("reason", ""),
+                      int(v.get("n_steps_done", "-1")))

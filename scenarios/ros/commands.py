@@ -1,0 +1,127 @@
+"""ROS 2 subcommands of ``map-testbed``: ``run``, ``topics``, ``echo``, ``demo``.
+
+``scenarios.cli`` calls :func:`add_subcommands`; every handler returns an exit code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+DEMO_SCENARIOS = ("paper_tracking", "paper_disturbance_noise", "paper_delay_underestimate")
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from scenarios.ros.harness import run_scenario
+
+    overrides: dict[str, object] = {}
+    if args.duration_s is not None:
+        overrides["duration_s"] = args.duration_s
+    if args.seed is not None:
+        overrides["seed"] = args.seed
+    print(f"map-testbed run: {args.scenario} in 3 processes -> {args.out}", file=sys.stderr)
+    result = run_scenario(args.scenario, args.out, controller=args.controller,
+                          scenario_overrides=overrides or None, namespace=args.namespace,
+                          real_time_factor=args.real_time_factor,
+                          watchdog_timeout_s=args.watchdog_timeout_s, record=not args.no_record,
+                          timeout_s=args.timeout_s)
+    if result.ok:
+        print(f"map-testbed run: complete in {result.wall_s:.1f} s wall (ROS domain "
+              f"{result.domain_id}) -> {result.out_dir}")
+        return 0
+    print(f"map-testbed run: FAILED: {result.message}", file=sys.stderr)
+    return result.returncode if result.returncode not in (0, None) else 1
+
+
+def _cmd_topics(args: argparse.Namespace) -> int:
+    from scenarios.ros.inspection import list_topics
+
+    return list_topics(wait_s=args.wait_s, verbose=args.verbose)
+
+
+def _cmd_echo(args: argparse.Namespace) -> int:
+    from scenarios.ros.inspection import echo
+
+    return echo(args.topic, once=args.once, count=args.count, timeout_s=args.timeout_s,
+                type_wait_s=args.wait_s)
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from scenarios.engine.report import write_comparison
+    from scenarios.ros.harness import run_scenario
+
+    out = Path(args.out)
+    failures = 0
+    for name in DEMO_SCENARIOS:
+        dirs = []
+        for kind in ("lpv", "pi"):
+            run_dir = out / name / kind
+            overrides = {"duration_s": args.duration_s} if args.duration_s else None
+            print(f"map-testbed demo: {name} / {kind} (3 processes) ...", file=sys.stderr,
+                  flush=True)
+            result = run_scenario(name, run_dir, controller=kind, scenario_overrides=overrides,
+                                  timeout_s=args.timeout_s)
+            if not result.ok:
+                print(f"map-testbed demo: {name} / {kind} FAILED: {result.message}",
+                      file=sys.stderr)
+                failures += 1
+                continue
+            print(f"  done in {result.wall_s:.1f} s -> {run_dir}", file=sys.stderr)
+            dirs.append(run_dir)
+        if dirs:
+            for p in write_comparison(dirs, out / name, title=f"{name}: LPV vs PI (ROS 2)"):
+                print(p)
+    return 1 if failures else 0
+
+
+def add_subcommands(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = subparsers.add_parser(
+        "run", help="run a scenario across three ROS 2 processes",
+        description="Start map_patient_node, lpv_controller_node and scenario_runner_node as "
+                    "separate processes in an isolated ROS domain, run SCENARIO in lockstep on "
+                    "simulated time and write DIR (manifest, CSV, metrics, plots, summary, "
+                    "recording.mcap, logs/). Exits non-zero with a message if a node dies.")
+    p.add_argument("scenario", help="scenario YAML file or shipped name (e.g. paper_tracking)")
+    p.add_argument("--out", required=True, help="result folder")
+    p.add_argument("--controller", choices=["lpv", "pi", "manual"],
+                   help="control law (default: the scenario's first controller)")
+    p.add_argument("--duration-s", type=float, help="override the scenario duration [s]")
+    p.add_argument("--seed", type=int, help="override the scenario seed")
+    p.add_argument("--namespace", default="", help="ROS namespace of the bed, e.g. /bed2")
+    p.add_argument("--real-time-factor", type=float, default=0.0, metavar="X",
+                   help="pace the run at X times real time (1 = hardware in the loop); "
+                        "default 0 = as fast as possible")
+    p.add_argument("--watchdog-timeout-s", type=float, default=10.0,
+                   help="wall time a node may take to answer a step before the run fails "
+                        "(default 10)")
+    p.add_argument("--timeout-s", type=float, default=None, help="overall wall-time limit")
+    p.add_argument("--no-record", action="store_true", help="do not write recording.mcap")
+    p.set_defaults(func=_cmd_run)
+
+    p = subparsers.add_parser("topics", help="list the ROS 2 topics of a running bed",
+                              description="List topics seen in this ROS_DOMAIN_ID (like "
+                                          "'ros2 topic list -t').")
+    p.add_argument("-v", "--verbose", action="store_true", help="show publishers/subscribers")
+    p.add_argument("--wait-s", type=float, default=2.0, help="discovery time [s] (default 2)")
+    p.set_defaults(func=_cmd_topics)
+
+    p = subparsers.add_parser("echo", help="print a topic's messages as YAML",
+                              description="Print messages of TOPIC as YAML like 'ros2 topic "
+                                          "echo'; MAP (FluidPressure, Pa) is also shown in mmHg.")
+    p.add_argument("topic", help="topic name, e.g. map, /bed2/map, patient/truth")
+    p.add_argument("--once", action="store_true", help="print one message and exit")
+    p.add_argument("--count", type=int, default=0, help="exit after N messages")
+    p.add_argument("--timeout-s", type=float, default=0.0, help="give up after S seconds")
+    p.add_argument("--wait-s", type=float, default=30.0,
+                   help="how long to wait for a publisher of TOPIC [s] (default 30)")
+    p.set_defaults(func=_cmd_echo)
+
+    p = subparsers.add_parser("demo", help="the paper's three scenarios, LPV vs PI, over ROS 2",
+                              description="Run paper_tracking, paper_disturbance_noise and "
+                                          "paper_delay_underestimate with LPV and PI, each in "
+                                          "three processes, and write comparison figures.")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--duration-s", type=float, help="shorten every scenario [s]")
+    p.add_argument("--timeout-s", type=float, default=None, help="wall-time limit per run")
+    p.set_defaults(func=_cmd_demo)

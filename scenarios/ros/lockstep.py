@@ -1,0 +1,165 @@
+"""The runner's lockstep bookkeeping, without rclpy: answers by stamp, readiness of the run, the
+effective scenario, the watchdog's diagnosis and the result row of each step.
+
+Per step ``k`` the runner waits until it holds, all for ``t_k``, the patient's ``map``,
+``scheduling``, ``patient/truth`` and ``pump/status`` and the controller's ``infusion_rate`` and
+``controller/status`` (decoded by :mod:`map_interfaces.wire`); :meth:`Answers.record` then
+rebuilds the row the in-process loop writes (:func:`scenarios.engine.closed_loop.make_record`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from collections.abc import Callable
+from typing import Any
+
+from lpv_controller_node.control import ControlOutput
+from map_interfaces import names as n
+from map_interfaces.errors import ScenarioError
+from map_interfaces.messages import ControllerInfo, PatientInfo
+from map_interfaces.scenario import Scenario, parse_scenario
+from map_interfaces.stamps import stamp_to_s
+from map_interfaces.values import NO_COMMAND, ControllerMode
+from map_patient_node.patient import Measurement
+from scenarios.engine.closed_loop import StepRecord, make_record
+
+#: (topic, owner) of every answer a step waits for.
+ANSWERS = (
+    (n.MAP_TOPIC, n.PATIENT_NODE),
+    (n.SCHEDULING_TOPIC, n.PATIENT_NODE),
+    (n.TRUTH_TOPIC, n.PATIENT_NODE),
+    (n.INFUSION_TOPIC, n.CONTROLLER_NODE),
+    (n.CONTROLLER_STATUS_TOPIC, n.CONTROLLER_NODE),
+    (n.PUMP_STATUS_TOPIC, n.PATIENT_NODE),
+)
+MEASURE_TOPICS = (n.MAP_TOPIC, n.SCHEDULING_TOPIC, n.TRUTH_TOPIC)
+CONTROL_TOPICS = (n.INFUSION_TOPIC, n.CONTROLLER_STATUS_TOPIC)
+#: Sections of the scenario each node owns (the effective scenario merges them).
+PATIENT_SECTIONS = ("seed", "patient", "noise", "estimation", "pump")
+CONTROLLER_SECTIONS = ("controller",)
+
+
+#: The runner's own parameters: (name, default, description with unit, lower, upper bound).
+RUNNER_SETTINGS: tuple[tuple[str, object, str, float | None, float | None], ...] = (
+    ("out_dir", "", "Result folder; '' = results/<scenario>_<controller>_ros.", None, None),
+    ("control_law", "", "Expected control law of the controller node; '' = any.", None, None),
+    ("real_time_factor", 0.0, "Pacing: sim seconds per wall second; 0 = as fast as possible [-].",
+     0.0, 1e6),
+    ("watchdog_timeout_s", 10.0, "Wall time a node may take to answer one step [s].", 0.01, 3600.0),
+    ("ready_timeout_s", 60.0, "Wall time to wait for the other nodes [s].", 0.1, 3600.0),
+    ("record", True, "Write every topic to OUT_DIR/recording.mcap [bool].", None, None),
+    ("plots", True, "Draw the PNG plots at the end [bool].", None, None),
+    ("command_grace_s", 0.0, "Wall time to wait for the controller's command before the step goes "
+     "on without one (the pump's watchdog decides); 0 = a silent controller fails the run [s].",
+     0.0, 3600.0),
+)
+
+
+class RunFailed(RuntimeError):
+    """The run cannot go on; the message names the node and the step."""
+
+
+class Answers:
+    """Decoded answers by topic and step stamp; answers for steps already written are dropped."""
+
+    def __init__(self, scenario: Scenario, period_ns: int) -> None:
+        self.scenario = scenario
+        self.h_ns = period_ns
+        self.store: dict[str, dict[int, Any]] = {t: {} for t, _ in ANSWERS}
+        self.now_ns = 0
+
+    def put(self, topic: str, ns: int, value: Any) -> None:
+        if ns >= self.now_ns:
+            self.store[topic][ns] = value
+
+    def missing(self, ns: int, timed_out: bool = False) -> list[tuple[str, str]]:
+        """(topic, owner) still missing for step ``ns``; after a command timeout, the patient's."""
+        return [(topic, owner) for topic, owner in ANSWERS if ns not in self.store[topic]
+                and not (timed_out and topic in CONTROL_TOPICS)]
+
+    def done(self, ns: int) -> None:
+        """Step ``ns`` is written: late answers of past steps are never used."""
+        for s in self.store.values():
+            for old in [k for k in s if k <= ns]:
+                del s[old]
+
+    def record(self, ns: int, reference_mmhg: float, timed_out: bool = False) -> StepRecord:
+        """The row of step ``ns``, equal to the in-process loop's for the same step."""
+        a = self.store
+        h = self.scenario.control_period_s
+        sample, rho_hat, truth, pump = (a[n.MAP_TOPIC][ns], a[n.SCHEDULING_TOPIC][ns],
+                                        a[n.TRUTH_TOPIC][ns], a[n.PUMP_STATUS_TOPIC][ns])
+        meas = Measurement(truth.t_s, sample.map_mmhg, truth.map_true_mmhg,
+                           truth.output_disturbance_mmhg, truth.K_mmhg_h_per_ml, truth.T_s,
+                           truth.tau_s)
+        command, status = a[n.INFUSION_TOPIC].get(ns), a[n.CONTROLLER_STATUS_TOPIC].get(ns)
+        answered = not timed_out and command is not None and status is not None
+        if command is not None and status is not None and not timed_out:
+            out = ControlOutput(meas.t_s, command.rate_ml_per_h, ControllerMode(status.mode),
+                                u_a_ml_per_h=status.u_a_ml_per_h, x_e_mmhg_s=status.x_e_mmhg_s,
+                                saturated=status.saturated,
+                                scheduling_clamped=status.scheduling_clamped,
+                                measurement_valid=status.measurement_valid)
+        else:
+            out = ControlOutput(meas.t_s, pump.delivered_ml_per_h, ControllerMode.STOPPED,
+                                u_a_ml_per_h=math.nan, x_e_mmhg_s=math.nan,
+                                measurement_valid=False)
+        alarms = "|".join(x for x in (status.alarms if answered and status else "", pump.alarms)
+                          if x)
+        rec = make_record(meas, rho_hat, reference_mmhg, out, map_mmhg=sample.map_mmhg,
+                          map_stamp_s=stamp_to_s(sample.stamp_ns, h, self.h_ns),
+                          delivered_ml_per_h=pump.delivered_ml_per_h,
+                          faults=pump.faults, alarms=alarms)
+        return rec if answered else dataclasses.replace(rec, mode=NO_COMMAND)
+
+
+def effective_scenario(runner: Scenario, patient: PatientInfo, controller: ControllerInfo,
+                       expected_kind: str = "") -> tuple[Scenario, str]:
+    """The run's scenario: the runner's timeline + the patient's and controller's own sections."""
+    data = runner.model_dump(mode="json")
+    pdoc, cdoc = json.loads(patient.scenario_json), json.loads(controller.scenario_json)
+    for name, other in ((n.PATIENT_NODE, pdoc), (n.CONTROLLER_NODE, cdoc)):
+        if other["control_period_s"] != data["control_period_s"]:
+            raise RunFailed(f"{name} uses control_period_s = {other['control_period_s']} s, "
+                            f"the runner {data['control_period_s']} s: start all nodes with "
+                            "the same scenario and period")
+    for key in PATIENT_SECTIONS:
+        data[key] = pdoc[key]
+    for key in CONTROLLER_SECTIONS:
+        data[key] = cdoc[key]
+    kind = controller.controller or "?"
+    if expected_kind and kind != expected_kind:
+        raise RunFailed(f"{n.CONTROLLER_NODE} runs {kind!r}, the runner expects {expected_kind!r}")
+    if pdoc.get("faults") != data.get("faults"):
+        raise RunFailed(f"{n.PATIENT_NODE} injects other faults than the runner's scenario: "
+                        "start all nodes with the same scenario")
+    try:
+        return parse_scenario(data, source="effective scenario"), kind
+    except ScenarioError as exc:
+        raise RunFailed(str(exc)) from None
+
+
+def diagnose(k: int, period_s: float, watchdog_s: float, missing: list[tuple[str, str]],
+             publishers: Callable[[str], int]) -> str:
+    """The watchdog's message: which node did not answer step ``k`` and whether it is gone."""
+    waits = False
+    if any(t in CONTROL_TOPICS for t, _ in missing) and not any(
+            t in MEASURE_TOPICS for t, _ in missing):
+        # the pump's report follows the command: the controller is the one that is silent
+        waits = any(t == n.PUMP_STATUS_TOPIC for t, _ in missing)
+        missing = [(t, o) for t, o in missing if t != n.PUMP_STATUS_TOPIC]
+    owners = sorted({o for _, o in missing}, key=lambda o: o != n.PATIENT_NODE)
+    culprit = owners[0]
+    topics = [t for t, o in missing if o == culprit]
+    gone = [t for t in topics if publishers(t) == 0]
+    state = "its process is gone (no publisher left on " + ", ".join(
+        f"'{t}'" for t in gone) + ")" if gone else "it is still on the graph but silent"
+    msg = (f"watchdog: {culprit} did not answer step {k} (t = {k * period_s:g} s) within "
+           f"{watchdog_s:g} s: missing " + ", ".join(f"'{t}'" for t in topics) + f"; {state}")
+    if culprit == n.PATIENT_NODE and n.CONTROLLER_NODE in owners:
+        msg += f" ({n.CONTROLLER_NODE} waits for it)"
+    if waits:
+        msg += f" ({n.PATIENT_NODE}'s pump waits for its command)"
+    return msg

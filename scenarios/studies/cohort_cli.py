@@ -1,0 +1,136 @@
+"""``map-testbed cohort`` and ``map-testbed reproduce`` (plugin: ``add_subcommands(subparsers)``).
+
+``cohort``: N Table-I patients x scenarios x controllers on Dask (LocalCluster or ``--scheduler``),
+resumable, writing per-patient tables (CSV, Parquet), distribution plots and a summary (MD, JSON).
+``reproduce``: regenerate ``docs/reproduction.md`` and its figures (``scenarios.studies.reproduction``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+from lpv_controller_node.gain_grid import load_gain_grid
+from scenarios.studies.cohort import CONTROLLER_KINDS, DEFAULT_SCENARIOS, CohortSpec, run_cohort
+
+
+def _int_at_least(minimum: int, what: str) -> Callable[[str], int]:
+    """An argparse type: an integer >= ``minimum``, with a message naming the value."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a {what} integer, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be a {what} integer, got {value}")
+        return value
+
+    return parse
+
+
+_positive_int = _int_at_least(1, "positive")
+_non_negative_int = _int_at_least(0, "non-negative")
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return value
+
+
+def split_list(values: list[str] | None) -> list[str]:
+    """``["a,b", "c"]`` -> ``["a", "b", "c"]`` (repeated options and comma lists both work)."""
+    return [v.strip() for item in values or [] for v in item.split(",") if v.strip()]
+
+
+def cmd_cohort(args: argparse.Namespace) -> int:
+    from scenarios.studies.cohort_summary import write_summary
+
+    spec = CohortSpec(scenarios=tuple(split_list(args.scenario) or DEFAULT_SCENARIOS),
+                      n_patients=args.patients, controllers=tuple(split_list([args.controllers])),
+                      seed=args.seed, duration_s=args.duration_s)
+    grid = load_gain_grid(args.gain_grid) if args.gain_grid else None
+    run = run_cohort(spec, args.out, workers=args.workers, scheduler=args.scheduler, gain_grid=grid,
+                     in_process=args.in_process, progress=not args.quiet)
+    where = "in-process" if args.in_process else (args.scheduler or f"LocalCluster({args.workers})")
+    rate = run.n_executed / len(spec.scenarios) / len(spec.controllers) / run.compute_time_s \
+        if run.n_executed and run.compute_time_s > 0 else 0.0
+    print(f"cohort: {run.n_tasks} runs ({run.n_executed} executed, {run.n_skipped} already done, "
+          f"{run.n_failed} failed) on {where}: {run.wall_time_s:.1f} s wall, "
+          f"{rate:.2f} patients/s over the executed runs")
+    for e in run.errors:
+        print(f"  lost: {e}", file=sys.stderr)
+    if run.table is None:
+        print(f"cohort: incomplete, {len(run.missing)} runs missing; re-run the same command to resume",
+              file=sys.stderr)
+        return 1
+    out = Path(args.out)
+    write_summary(run.table, run.envelopes, out, settings={
+        "scenarios": list(spec.scenarios), "n_patients": spec.n_patients, "seed": spec.seed,
+        "controllers": list(spec.controllers), "duration_s": spec.duration_s,
+        "gain_grid": args.gain_grid or "scenario default (shipped grid)"})
+    for name in ("per_patient.csv", "per_patient.parquet", "cohort_summary.md", "cohort_summary.json"):
+        print(out / name)
+    return 0
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from scenarios.studies.reproduction import reproduce
+
+    result = reproduce(args.out, gain_grid_path=args.gain_grid, duration_s=args.duration_s,
+                       cohort_patients=args.cohort_patients, cohort_seed=args.cohort_seed,
+                       cohort_dir=args.cohort_dir, workers=args.workers, progress=not args.quiet)
+    held = sum(1 for c in result.claims if c.holds)
+    print(f"reproduce: {held} of {len(result.claims)} claims hold -> {result.markdown_path} "
+          f"({len(result.figures)} figures)")
+    return 0
+
+
+def add_subcommands(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Register ``cohort`` and ``reproduce`` on the ``map-testbed`` parser."""
+    p = subparsers.add_parser(
+        "cohort", help="run a seeded virtual cohort (LPV vs PI) on Dask",
+        description="Draw N patients from Table I (patient i = cohort_index i of the cohort drawn "
+                    "from --seed), run every SCENARIO with every controller in parallel on Dask, and "
+                    "write DIR/per_patient.{csv,parquet}, DIR/cohort_*.png, DIR/cohort_summary.{md,json}. "
+                    "Re-running the same command resumes: finished runs (DIR/runs/...) are skipped.")
+    p.add_argument("scenario", nargs="*", metavar="SCENARIO",
+                   help="scenario file or shipped name; repeat or comma-separate "
+                        f"(default: {','.join(DEFAULT_SCENARIOS)})")
+    p.add_argument("--patients", type=_positive_int, required=True, help="cohort size N (>= 1)")
+    p.add_argument("--controllers", default="lpv,pi",
+                   help=f"comma list from {','.join(CONTROLLER_KINDS)} (default: lpv,pi)")
+    p.add_argument("--seed", type=_non_negative_int, default=0, help="cohort seed (default: 0)")
+    p.add_argument("--out", required=True, help="output folder (resumable)")
+    p.add_argument("--workers", type=_positive_int, default=2,
+                   help="LocalCluster worker processes, one thread each (default: 2)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="use an existing Dask scheduler instead")
+    p.add_argument("--in-process", action="store_true", help="no Dask: run sequentially here (debug)")
+    p.add_argument("--gain-grid", metavar="PATH", help="LPV gain grid (default: the shipped grid)")
+    p.add_argument("--duration-s", type=_positive_float, help="shorten every run [s] (quick looks)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_cohort)
+
+    p = subparsers.add_parser(
+        "reproduce", help="regenerate docs/reproduction.md and its figures",
+        description="Run the paper's three scenarios (LPV vs PI), evaluate the paper's claims from "
+                    "the measured numbers, compare the gain grid with Table II, add a cohort study, "
+                    "and write OUT/reproduction.md and OUT/figures/{reproduction,cohort}_*.png.")
+    p.add_argument("--out", default="docs", help="output folder (default: docs)")
+    p.add_argument("--gain-grid", metavar="PATH", help="LPV gain grid (default: the shipped grid)")
+    p.add_argument("--cohort-patients", type=_non_negative_int, default=50,
+                   help="cohort size for the distributions section, 0 to skip (default: 50)")
+    p.add_argument("--cohort-seed", type=_non_negative_int, default=0, help="cohort seed (default: 0)")
+    p.add_argument("--cohort-dir", default="results/reproduction_cohort",
+                   help="where the cohort's per-run files are kept (resumable; default: %(default)s)")
+    p.add_argument("--workers", type=_positive_int, default=2, help="Dask workers (default: 2)")
+    p.add_argument("--duration-s", type=_positive_float, help="shorten every run [s] (tests only)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_reproduce)
