@@ -12,8 +12,9 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
+from lpv_controller_node.control import CONTROLLER_KINDS
 from lpv_controller_node.gain_grid import load_gain_grid
-from scenarios.studies.cohort import CONTROLLER_KINDS, DEFAULT_SCENARIOS, CohortSpec, run_cohort
+from scenarios.studies.cohort import DEFAULT_SCENARIOS, CohortSpec, run_cohort
 
 
 def _int_at_least(minimum: int, what: str) -> Callable[[str], int]:

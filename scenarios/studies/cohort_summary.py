@@ -20,7 +20,8 @@ import numpy as np
 import pandas as pd
 from scipy.stats import norm
 
-from scenarios.studies.cohort import COMPARED_METRICS, DesignEnvelope, MetricSpec
+from scenarios.studies.cohort import COMPARED_METRICS, MetricSpec
+from scenarios.studies.envelope import DesignEnvelope
 
 CONFIDENCE = 0.95
 

@@ -26,11 +26,11 @@ from scenarios.studies.cohort import (
     COMPARED_METRICS,
     DEFAULT_SCENARIOS,
     CohortSpec,
-    design_value,
     run_cohort,
     run_values,
     series_of,
 )
+from scenarios.studies.envelope import design_value
 
 #: Table II of the paper (design parameters; gamma's units are not stated there).
 TABLE_II = {"lambda2": 10.45, "lambda3": -0.55, "phi": 0.5, "psi": 1.0, "Lambda": 50.0, "Omega": 50.0,

@@ -18,15 +18,15 @@ from map_patient_node.coefficients import draw_cohort
 from map_patient_node.step import build_patient, patient_coefficients
 from scenarios.studies.cohort import (
     CohortSpec,
-    design_envelope,
-    exposure_flags,
+    MetricSpec,
     oscillation_crossings,
     patient_scenario,
     run_cohort,
     task_path,
 )
 from scenarios.studies.cohort_cli import add_subcommands
-from scenarios.studies.cohort_summary import MetricSpec, paired_comparison, wilson_interval
+from scenarios.studies.cohort_summary import paired_comparison, wilson_interval
+from scenarios.studies.envelope import design_envelope, exposure_flags
 
 SHORT = 240.0  # [s] run length in these tests: enough for a reference step at 120 s
 
@@ -193,12 +193,13 @@ def test_cli_rejects_bad_input(capsys: pytest.CaptureFixture[str], tmp_path: Pat
     with pytest.raises(SystemExit) as exc:
         _parser().parse_args(["cohort", "--patients", "0", "--out", str(tmp_path)])
     assert exc.value.code == 2 and "--patients: must be a positive integer, got 0" in capsys.readouterr().err
-    args = _parser().parse_args(["cohort", "--patients", "2", "--controllers", "lpv,mpc",
-                                 "--out", str(tmp_path)])
-    assert args.func(args) == 2
+    from scenarios.cli import main
+
+    assert main(["cohort", "--patients", "2", "--controllers", "lpv,mpc", "--out",
+                 str(tmp_path)]) == 2
     assert "controllers: unknown controller 'mpc'" in capsys.readouterr().err
-    args = _parser().parse_args(["cohort", "nope", "--patients", "2", "--out", str(tmp_path)])
-    assert args.func(args) == 2 and "'nope'" in capsys.readouterr().err
+    assert main(["cohort", "nope", "--patients", "2", "--out", str(tmp_path)]) == 2
+    assert "'nope'" in capsys.readouterr().err
 
 
 def test_cli_cohort_writes_tables_plots_and_summary(tmp_path: Path, test_grid_path: Path) -> None:
