@@ -21,6 +21,7 @@ from gain_synthesis.paramdep import DesignGrid
 from gain_synthesis.synthesize import certify_shipped
 from gain_synthesis.theorem2 import Variant
 from lpv_controller_node.gain_grid import load_gain_grid
+from map_interfaces.errors import GainGridError, check_choice
 
 DEFAULT_LAMBDAS = ((35.0, 0.0), (113.7, 0.3), (350.0, 0.0))
 
@@ -50,7 +51,8 @@ def analyze_grid_file(gains: str | Path | None, config: str | Path | None = None
                    variant="polytopic", xe_time_unit_s=cfg.model.xe_time_unit_s,
                    file_gamma=grid.design.get("gamma"))
         return out
-    variant = Variant(grid.design.get("variant", cfg.model.variant))
+    variant = Variant(check_choice("design.variant", grid.design.get("variant", cfg.model.variant),
+                                   tuple(v.value for v in Variant), error=GainGridError))
     setup = cfg.setup(variant)
     tau0 = setup.grid.axes[2][0]
     K_ax = tuple(float(v) for v in grid.K_axis_mmhg_h_per_ml)
@@ -64,7 +66,7 @@ def analyze_grid_file(gains: str | Path | None, config: str | Path | None = None
         for T in T_ax:
             g = [grid.lookup(K, T, tau).gain for tau in grid.tau_axis_s]
             if max(float(np.max(np.abs(gi - g[0]))) for gi in g) > 1e-12:
-                raise ValueError("gains: tau-dependent gains are not supported by analyze")
+                raise GainGridError("gains: tau-dependent gains are not supported by analyze")
             gains_at[(K, T, tau0)] = g[0].reshape(1, 3)
     best: dict[str, Any] = {}
     for lam2, lam3 in lams:

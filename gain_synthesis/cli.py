@@ -13,7 +13,13 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from gain_synthesis.config import DEFAULT_CONFIG_PATH, ConfigError, load_config
+from gain_synthesis.config import DEFAULT_CONFIG_PATH, load_config
+from lpv_controller_node.gain_grid import GainGridError as GainGridFileError
+from map_interfaces.errors import MapTestbedConfigError
+
+# Bad input of any kind: the testbed's one base class, plus the gain-grid file errors that
+# lpv_controller_node still raises with its own class.
+INPUT_ERRORS = (MapTestbedConfigError, GainGridFileError)
 
 
 def _synthesize(args: argparse.Namespace) -> int:
@@ -29,7 +35,7 @@ def _synthesize(args: argparse.Namespace) -> int:
                                         "verification.delays_s": [0.0, 35.0, 70.0]})
         if args.variant:
             cfg = cfg.with_overrides(variant=args.variant)
-    except ConfigError as exc:
+    except INPUT_ERRORS as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     if args.form == "polytopic":
@@ -58,7 +64,7 @@ def _analyze(args: argparse.Namespace) -> int:
 
     try:
         res = analyze_grid_file(args.gains, args.config, fine=not args.no_fine)
-    except (ConfigError, ValueError) as exc:
+    except INPUT_ERRORS as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     print(json.dumps(res, indent=1, default=str))

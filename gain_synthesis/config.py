@@ -1,6 +1,7 @@
 """Synthesis configuration: a pydantic model at the file boundary, a frozen dataclass inside.
 
-Errors name the offending field (e.g. ``lambda_search.coarse_points: ...``).
+Errors are :class:`map_interfaces.errors.SynthesisConfigError`, one line naming the offending
+field and value (e.g. ``lambda_search.coarse_points: ...``).
 """
 
 from __future__ import annotations
@@ -15,12 +16,9 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from gain_synthesis.model import ModelConstants, Scaling
 from gain_synthesis.paramdep import make_grid
 from gain_synthesis.theorem2 import Theorem2Setup, Variant
+from map_interfaces.errors import SynthesisConfigError, check_number
 
 DEFAULT_CONFIG_PATH = Path(__file__).resolve().parent / "configs" / "default.yaml"
-
-
-class ConfigError(ValueError):
-    """Invalid synthesis configuration; the message names the field."""
 
 
 class _M(BaseModel):
@@ -199,15 +197,17 @@ def _deep_copy(d: Any) -> Any:
 
 def parse_config(raw: Any) -> SynthesisConfig:
     if not isinstance(raw, dict):
-        raise ConfigError(f"<root>: expected a mapping, got {type(raw).__name__}")
+        raise SynthesisConfigError(f"<root>: expected a mapping, got {type(raw).__name__}")
     try:
         model = ConfigM.model_validate(raw)
     except ValidationError as exc:
         e = exc.errors()[0]
         loc = ".".join(str(p) for p in e["loc"]) or "<root>"
-        raise ConfigError(f"{loc}: {e['msg']}") from exc
-    if model.mu_s > model.tau_n_s:
-        raise ConfigError(f"mu_s: must be <= tau_n_s ({model.tau_n_s}), got {model.mu_s}")
+        msg = e["msg"]
+        if e["type"] != "missing" and "got " not in msg:
+            msg += f", got {repr(e.get('input'))[:60]}"
+        raise SynthesisConfigError(f"{loc}: {msg}") from exc
+    check_number("mu_s", model.mu_s, hi=model.tau_n_s, error=SynthesisConfigError)  # mu <= tau_n
     return SynthesisConfig(raw=_deep_copy(raw), model=model)
 
 
@@ -217,7 +217,7 @@ def load_config(path: str | Path | None = None) -> SynthesisConfig:
     try:
         raw = yaml.safe_load(p.read_text(encoding="utf-8"))
     except OSError as exc:
-        raise ConfigError(f"config file {str(p)!r}: cannot be read ({exc.strerror})") from exc
+        raise SynthesisConfigError(f"config file {str(p)!r}: cannot be read ({exc.strerror})") from exc
     except yaml.YAMLError as exc:
-        raise ConfigError(f"config file {str(p)!r}: invalid YAML ({exc})") from exc
+        raise SynthesisConfigError(f"config file {str(p)!r}: invalid YAML ({exc})") from exc
     return parse_config(raw)

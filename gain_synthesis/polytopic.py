@@ -54,6 +54,7 @@ from gain_synthesis.certify import (
 from gain_synthesis.lmi import assemble_numpy, fill_lower, lmi19_blocks
 from gain_synthesis.model import N_STATE, DesignMatrices, design_matrices, scale_matrices
 from gain_synthesis.theorem2 import SolveOutcome, Theorem2Setup, _status_outcome
+from map_interfaces.errors import SynthesisConfigError, check_choice, check_number
 
 n = N_STATE
 Theta = tuple[float, float]
@@ -84,8 +85,7 @@ def theta_rate_bounds(box: tuple[tuple[float, float], ...],
     """
     (_k_lo, k_hi), (t_lo, _t_hi) = box[0], box[1]
     nu_K, nu_T = float(rates[0]), float(rates[1])
-    if t_lo <= 0:
-        raise ValueError(f"box.T_s: lower bound must be positive, got {t_lo}")
+    check_number("box.T_s[0]", t_lo, lo=0.0, lo_open=True, error=SynthesisConfigError)
     return (nu_T / t_lo**2, nu_K / t_lo + k_hi * nu_T / t_lo**2)
 
 
@@ -115,16 +115,16 @@ class ThetaRegion:
 def theta_region(box: tuple[tuple[float, float], ...], rates: tuple[float, ...],
                  kind: RegionKind = "trapezoid") -> ThetaRegion:
     """Theta region containing the image of the (K, T) box (exact image for ``trapezoid``)."""
+    check_choice("whole_box.theta_region", kind, ("trapezoid", "rectangle"),
+                 error=SynthesisConfigError)
     (k_lo, k_hi), (t_lo, t_hi) = box[0], box[1]
     corners = [theta_of(K, T) for K in (k_lo, k_hi) for T in (t_lo, t_hi)]
     th1 = (1.0 / t_hi, 1.0 / t_lo)
     th2 = (k_lo / t_hi, k_hi / t_lo)
     if kind == "trapezoid":
         verts = tuple(corners)
-    elif kind == "rectangle":
-        verts = tuple((a, b) for a in th1 for b in th2)
     else:
-        raise ValueError(f"whole_box.theta_region: unknown kind {kind!r}")
+        verts = tuple((a, b) for a in th1 for b in th2)
     center = (0.5 * (th1[0] + th1[1]), 0.5 * (th2[0] + th2[1]))
     half = (0.5 * (th1[1] - th1[0]), 0.5 * (th2[1] - th2[0]))
     return ThetaRegion(kind, verts, center, half, theta_rate_bounds(box, rates))

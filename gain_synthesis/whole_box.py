@@ -43,6 +43,7 @@ from gain_synthesis.polytopic import (
 from gain_synthesis.synthesize import build_gain_grid, closed_loop_checks, implementation_gain
 from gain_synthesis.theorem2 import SolveOutcome, Theorem2Setup, Variant
 from lpv_controller_node.gain_grid import GainGrid
+from map_interfaces.errors import GainGridError
 
 FALLBACK_GAMMA_FACTORS = (1.02, 1.1, 1.5)
 
@@ -279,7 +280,7 @@ def analyze_whole_box(cfg: SynthesisConfig, grid: GainGrid,
     """
     g = np.asarray(grid.gains, dtype=float).reshape(-1, 3)
     if float(np.max(np.abs(g - g[0]))) > 1e-12:
-        raise ValueError("gains: the whole-box (polytopic) analysis needs one constant gain")
+        raise GainGridError("gains: the whole-box (polytopic) analysis needs one constant gain")
     setup = cfg.setup(Variant.RIGOROUS)
     region = theta_region(cfg.box, setup.rate_bounds, cfg.model.whole_box.theta_region)
     Ks = gain_from_physical(g[0].reshape(1, 3), setup.scaling, setup.constants)

@@ -26,6 +26,7 @@ from gain_synthesis.polytopic import (
 from gain_synthesis.theorem2 import Variant
 from gain_synthesis.whole_box import PolySolver
 from lpv_controller_node.gain_grid import load_gain_grid
+from map_interfaces.errors import SynthesisConfigError
 
 warnings.filterwarnings("ignore", message="Solution may be inaccurate")
 
@@ -136,3 +137,10 @@ def test_analyze_certifies_the_shipped_whole_box_grid_and_rejects_a_flipped_gain
     bad = tmp_path / "flipped.json"
     save_gain_grid(replace(grid, gains=flipped), bad)
     assert analyze_grid_file(bad, fine=False)["whole_box"]["outcome"] != "certified"
+
+
+def test_bad_region_inputs_name_the_field() -> None:
+    with pytest.raises(SynthesisConfigError, match=r"^box\.T_s\[0\]: must be > 0, got 0\.0$"):
+        theta_rate_bounds(((0.2, 0.8), (0.0, 400.0)), RATES)
+    with pytest.raises(SynthesisConfigError, match="whole_box.theta_region: must be one of"):
+        theta_region(BOX, RATES, "circle")  # type: ignore[arg-type]

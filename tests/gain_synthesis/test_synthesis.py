@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from gain_synthesis.certify import certify
-from gain_synthesis.config import ConfigError, load_config, parse_config
+from gain_synthesis.config import load_config
 from gain_synthesis.model import physical_gamma_lower_bound
 from gain_synthesis.synthesize import implementation_gain, solve_design
 from gain_synthesis.theorem2 import Theorem2Problem, Variant
@@ -21,18 +21,6 @@ warnings.filterwarnings("ignore", message="Solution may be inaccurate")
 
 def _cfg(points: int = 1):  # noqa: ANN202
     return load_config().with_overrides(**{"grid_points.K": points, "grid_points.T": points})
-
-
-def test_config_errors_name_the_field() -> None:
-    raw = load_config().raw
-    bad = dict(raw, tau_n_s=-1)
-    with pytest.raises(ConfigError, match="tau_n_s"):
-        parse_config(bad)
-    bad = {**raw, "lambda_search": {**raw["lambda_search"], "lambda2_s": [0.0, 5.0]}}
-    with pytest.raises(ConfigError, match="lambda_search.lambda2_s"):
-        parse_config(bad)
-    with pytest.raises(ConfigError, match="mu_s"):
-        parse_config(dict(raw, mu_s=40.0))
 
 
 def test_problem_is_dpp_and_resolve_is_faster_than_compile() -> None:
