@@ -2,9 +2,10 @@
 
 The closed loop with the file's gains is substituted into Theorem 1; the LMI is solved in the
 congruence-transformed form (19) with Y := K U (slack structure V2 = lambda2 V, V3 = lambda3 V),
-which is linear in the remaining variables and uses the same scaling as the synthesis. The direct
-form (9) with free V1, V2, V3 (:func:`gain_synthesis.analysis.analyze_gains`) is available but
-Clarabel does not converge on it under these data (NumericalError), see docs/synthesis.md.
+which is linear in the remaining variables and uses the same scaling as the synthesis. (The
+direct form (9) with free V1, V2, V3 was tried and removed: Clarabel does not converge on it under
+these data, see the report's section "Theorem 1 in form (9)".) A grid holding one constant gain
+(``design.variant: polytopic``) is certified on the whole box by the polytopic form instead.
 """
 
 from __future__ import annotations

@@ -9,10 +9,8 @@ from __future__ import annotations
 
 import enum
 import math
-import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
@@ -86,20 +84,6 @@ def max_eig(mats: list[np.ndarray]) -> float:
 
 def min_eig(mats: list[np.ndarray]) -> float:
     return min(float(np.linalg.eigvalsh(0.5 * (M + M.T))[0]) for M in mats)
-
-
-def timed_solve(prob: Any, solver: str) -> tuple[str, float]:
-    """Solve a cvxpy problem; return (status, seconds). A solver error becomes the status: the
-    caller's numpy re-check decides what the answer is worth, never the status alone."""
-    import cvxpy as cp
-
-    t0 = time.perf_counter()
-    try:
-        prob.solve(solver=solver)
-        status = str(prob.status)
-    except cp.error.SolverError as exc:
-        status = f"solver_error: {exc}"[:200]
-    return status, time.perf_counter() - t0
 
 
 def smallest_passing_gamma2(max_eig_at: Callable[[float], float], g2_start: float, tol: float,

@@ -43,13 +43,11 @@ from typing import Any, Literal
 import cvxpy as cp
 import numpy as np
 
-from gain_synthesis.analysis import AnalysisResult
 from gain_synthesis.certify import (
     CertOutcome,
     max_eig,
     min_eig,
     smallest_passing_gamma2,
-    timed_solve,
 )
 from gain_synthesis.lmi import assemble_numpy, fill_lower, lmi19_blocks
 from gain_synthesis.model import N_STATE, DesignMatrices, design_matrices, scale_matrices
@@ -345,70 +343,3 @@ def check_points(setup: Theorem2Setup, region: ThetaRegion, v: PolyValues, gamma
     lm = max_eig([lmi_at(setup, region, v, g2, lam2_s, lam3, t, r, gain_scaled) for t, r in pairs])
     pm = min_eig([v.P_at(region.sigma(t)) for t, _ in pairs])
     return lm, pm
-
-
-# --- Theorem 1, LMI (9), polytopic form (analysis of a constant gain) ------------------------------
-
-Poly9Result = AnalysisResult  # same fields as the gridded Theorem 1 analysis
-
-
-def analyze_poly9(setup: Theorem2Setup, region: ThetaRegion, gain_scaled: np.ndarray,
-                  tol: float = 1e-10) -> Poly9Result:
-    """LMI (9) with A_cl = A(theta) + B2 K at the vertex pairs; P affine in theta, S, Q, R, V1-V3
-    constant (so (9) is affine in (theta, theta')), gamma by numpy bisection."""
-    from gain_synthesis.lmi import lmi9_blocks
-
-    K = np.asarray(gain_scaled).reshape(1, n)
-    P = [cp.Variable((n, n), symmetric=True) for _ in range(3)]
-    S, Q, R = (cp.Variable((n, n), symmetric=True) for _ in range(3))
-    V = [cp.Variable((n, n)) for _ in range(3)]
-    g = cp.Variable(nonneg=True)
-    eps, gs = setup.margin, setup.scaling.gamma2_scale
-    cons: list[cp.Constraint] = [X >> eps * np.eye(n) for X in (S, Q, R)]
-
-    def blocks(Pc: Any, Sv: Any, Qv: Any, Rv: Any, Vv: Any, g2: Any, theta: Theta,
-               rd: Theta) -> list[list[Any]]:
-        sig = region.sigma(theta)
-        Pt = Pc[0] + sig[0] * Pc[1] + sig[1] * Pc[2]
-        return lmi9_blocks(matrices_at_theta(setup, theta), K, Pt, _pdot(Pc, rd, region, setup),
-                           Sv, Qv, Rv, Vv[0], Vv[1], Vv[2], g2, setup.tau_n, setup.mu, setup.F)
-
-    for theta, rd in vertex_pairs(region):
-        M = cp.bmat(fill_lower(blocks(P, S, Q, R, V, gs * g, theta, rd)))
-        cons.append(0.5 * (M + M.T) << -eps * np.eye(M.shape[0]))
-    for theta in region.vertices:
-        sig = region.sigma(theta)
-        cons.append(P[0] + sig[0] * P[1] + sig[1] * P[2] >> eps * np.eye(n))
-    prob = cp.Problem(cp.Minimize(g), cons)
-    status, dt = timed_solve(prob, setup.solver)
-    nl = len(vertex_pairs(region))
-    if g.value is None or any(x.value is None for x in [*P, S, Q, R, *V]):
-        return Poly9Result(CertOutcome.LMI_VIOLATED, math.inf, status, math.nan, math.nan,
-                           math.nan, nl, dt)
-    Pn = [np.array(x.value) for x in P]
-    Sn, Qn, Rn = (np.array(x.value) for x in (S, Q, R))
-    Vn = [np.array(x.value) for x in V]
-    pos = [Sn, Qn, Rn] + [Pn[0] + region.sigma(t)[0] * Pn[1] + region.sigma(t)[1] * Pn[2]
-                          for t in region.vertices]
-    pmin = min_eig(pos)
-    M0 = np.stack([assemble_numpy(blocks(Pn, Sn, Qn, Rn, Vn, 0.0, t, r))
-                   for t, r in vertex_pairs(region)])
-    E = np.stack([assemble_numpy(blocks(Pn, Sn, Qn, Rn, Vn, 1.0, t, r))
-                  for t, r in vertex_pairs(region)]) - M0
-
-    def worst(g2: float) -> float:
-        return float(np.max(np.linalg.eigvalsh(M0 + g2 * E)[:, -1]))
-
-    g_solver = float(g.value) * gs
-    hi = max(g_solver, 1e-6)
-    e = worst(hi)
-    if pmin <= tol:
-        return Poly9Result(CertOutcome.NOT_POSITIVE, math.inf, status, math.sqrt(g_solver), e,
-                           pmin, nl, dt)
-    found = smallest_passing_gamma2(worst, hi, tol, 60)
-    if found is None:
-        return Poly9Result(CertOutcome.LMI_VIOLATED, math.inf, status, math.sqrt(g_solver), e,
-                           pmin, nl, dt)
-    hi = found
-    return Poly9Result(CertOutcome.CERTIFIED, math.sqrt(hi), status, math.sqrt(g_solver),
-                       worst(hi), pmin, nl, dt)

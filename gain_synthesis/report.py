@@ -147,13 +147,19 @@ def write_report(docs: Path, gains: str | None = None, workers: int | None = Non
     lines += ["## Theorem 1 in form (9)", "",
               "`analyze` certifies given gains with LMI (19) and Y := K U (Theorem 1 with the "
               "closed loop substituted and the slack structure V2 = lambda2 V, V3 = lambda3 V of "
-              "the proof of Theorem 2). The direct form (9) with free V1, V2, V3 "
-              "(`gain_synthesis.analysis.analyze_gains`, `gain_synthesis.polytopic.analyze_poly9`) "
-              "converges at a single frozen point but Clarabel stops with NumericalError on a 3x3 "
-              "grid and on the 16 polytopic vertex LMIs under the same scaling; SCS returns "
-              "'optimal_inaccurate' answers whose variables fail the numpy re-check (P~ not "
-              "positive definite). The congruence with U is what makes the problem well scaled "
-              "(U absorbs the O(Omega |k|) entries of A + B2 K), so (19) with Y := K U is kept.",
+              "the proof of Theorem 2). The direct form (9) with free V1, V2, V3 was tried, on "
+              "the design grid and in the polytopic form, and removed: no command used it. The "
+              "earlier report recorded that it converged at a single frozen point but that "
+              "Clarabel stopped with NumericalError on a 3x3 grid and on the 16 polytopic vertex "
+              "LMIs, and SCS returned "
+              "'optimal_inaccurate' answers whose variables failed the numpy re-check (P~ not "
+              "positive definite); a last probe before the removal (the shipped gains, the "
+              "default scaling, Clarabel) ended in a solver error even at a single frozen point. "
+              "The congruence with U is what makes the problem well scaled (U absorbs the "
+              "O(Omega |k|) entries of A + B2 K), so (19) with Y := K U is kept. What remains "
+              "of (9) is its block transcription "
+              "(`gain_synthesis.lmi.lmi9_blocks`), which a test uses to check that (19) is the "
+              "congruence of (9) used in the proof of Theorem 2.",
               ""]
     out = docs / "synthesis.md"
     out.write_text("\n".join(lines), encoding="utf-8")
