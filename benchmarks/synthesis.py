@@ -12,7 +12,8 @@ import warnings
 from typing import Any
 
 from gain_synthesis.config import load_config
-from gain_synthesis.theorem2 import Theorem2Problem, Variant
+from gain_synthesis.gridded import GriddedProblem, Variant
+from gain_synthesis.problem import Theorem2Problem
 
 warnings.filterwarnings("ignore", message="Solution may be inaccurate")
 
@@ -20,7 +21,7 @@ warnings.filterwarnings("ignore", message="Solution may be inaccurate")
 RESOLVE_LAMBDAS = ((60.0, 0.1), (200.0, 0.0), (90.0, 0.4), (150.0, -0.2), (40.0, 0.2))
 
 
-def _first_and_median_resolve(pr: Any) -> tuple[float, float]:
+def _first_and_median_resolve(pr: Theorem2Problem[Any]) -> tuple[float, float]:
     """Wall time of the first solve (compile + solve) and the median re-solve at new lambdas."""
     t0 = time.perf_counter()
     pr.solve(113.7, 0.3)
@@ -36,7 +37,7 @@ def _first_and_median_resolve(pr: Any) -> tuple[float, float]:
 def bench(points: int, variant: Variant) -> None:
     cfg = load_config().with_overrides(**{"grid_points.K": points, "grid_points.T": points})
     t0 = time.perf_counter()
-    pr = Theorem2Problem(cfg.setup(variant))
+    pr = GriddedProblem(cfg.setup(variant))
     build = time.perf_counter() - t0
     first, med = _first_and_median_resolve(pr)
     print(f"{variant.value:9s} {points}x{points}: build {build:.2f} s, first compile+solve "

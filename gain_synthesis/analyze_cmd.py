@@ -18,9 +18,9 @@ from typing import Any
 import numpy as np
 
 from gain_synthesis.config import load_config, parse_config
+from gain_synthesis.gridded import Variant
 from gain_synthesis.paramdep import DesignGrid
 from gain_synthesis.synthesize import certify_shipped
-from gain_synthesis.theorem2 import Variant
 from lpv_controller_node.gain_grid import load_gain_grid
 from map_interfaces.errors import GainGridError, check_choice
 

@@ -1,22 +1,22 @@
-"""Numpy re-check of solver answers: never trust a solver status alone (DESIGN.md section 4).
+"""The one numpy re-check of solver answers: never trust a solver status alone (DESIGN.md section 4).
 
-A point is accepted only if, at every design point and rate vertex, the largest eigenvalue of
-LMI (19) evaluated with the returned variables is negative and P~, S~, Q~, R~ are positive
-definite. The certified gamma is the smallest gamma for which the returned variables pass.
+A solver answer is accepted only if LMI (19), evaluated with numpy at every point it must hold
+(design points x rate vertices, or theta vertices x theta-rate vertices) with the returned
+variables, has its largest eigenvalue below ``-tol``, and P~, S~, Q~, R~ are positive definite.
+The certified gamma is the smallest gamma for which the returned variables pass.
+
+Each form supplies only its matrices (:func:`gain_synthesis.gridded.certify_on_grid`,
+:func:`gain_synthesis.polytopic.certify_on_vertices`); :func:`certify` does the rest.
 """
 
 from __future__ import annotations
 
 import enum
 import math
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-
-from gain_synthesis.lmi import assemble_numpy, lmi19_blocks
-from gain_synthesis.paramdep import eval_deriv, eval_param
-from gain_synthesis.theorem2 import Theorem2Setup, VariableValues
 
 
 class CertOutcome(enum.Enum):
@@ -31,7 +31,8 @@ class Certificate:
 
     ``gamma`` is the smallest gamma at which every LMI has max eigenvalue <= -tol (math.inf if
     none); ``max_lmi_eig`` is the largest LMI eigenvalue at ``gamma2_checked``; ``min_pos_eig``
-    the smallest eigenvalue of P~, S~, Q~, R~ over the points.
+    the smallest eigenvalue of P~, S~, Q~, R~ over the points. ``n_points`` (design points) or
+    ``where`` (e.g. ``"vertices"``) say where the LMIs were checked.
     """
 
     outcome: CertOutcome
@@ -39,50 +40,22 @@ class Certificate:
     gamma2_checked: float
     max_lmi_eig: float
     min_pos_eig: float
-    n_points: int
     n_lmis: int
+    n_points: int | None = None
+    where: str | None = None
 
     @property
     def ok(self) -> bool:
         return self.outcome is CertOutcome.CERTIFIED
 
 
-def lmi_matrices(
-    setup: Theorem2Setup, v: VariableValues, gamma2: float, lam2_s: float, lam3: float,
-    points: Iterable[tuple[float, ...]] | None = None,
-    gain_override: dict[tuple[float, ...], np.ndarray] | None = None,
-) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """Evaluate LMI (19) and the positivity matrices at physical points ``rho`` (default: grid).
-
-    ``gain_override`` maps rho -> scaled gain K_s; then Y := K_s U(rho) (checks an interpolated
-    gain with the same certificate functions P~, S~, U).
-    """
-    deps = setup.var_deps()
-    rhos = list(points) if points is not None else [rho for _i, rho, _s in setup.points()]
-    lmis, pos = [], [v.Q, v.R]
-    for rho in rhos:
-        s = setup.grid.normalize(tuple(rho))
-        m = setup.scaled_matrices(tuple(rho))
-        P = eval_param(v.P, deps["P"], s)
-        S = eval_param(v.S, deps["S"], s)
-        U = eval_param(v.U, deps["U"], s)
-        Y = eval_param(v.Y, deps["Y"], s)
-        if gain_override is not None:
-            Y = np.asarray(gain_override[tuple(rho)]).reshape(1, -1) @ U
-        pos += [P, S]
-        for sd in setup.vertices():
-            Pdot = eval_deriv(v.P, deps["P"], s, sd)
-            blocks = lmi19_blocks(m, P, Pdot, S, v.Q, v.R, U, Y, gamma2, lam2_s / setup.scaling.time_scale_s,
-                                  lam3, setup.tau_n, setup.mu, setup.F)
-            lmis.append(assemble_numpy(blocks))
-    return lmis, pos
-
-
-def max_eig(mats: list[np.ndarray]) -> float:
+def max_eig(mats: Sequence[np.ndarray]) -> float:
+    """Largest eigenvalue over the symmetric parts of ``mats``."""
     return max(float(np.linalg.eigvalsh(0.5 * (M + M.T))[-1]) for M in mats)
 
 
-def min_eig(mats: list[np.ndarray]) -> float:
+def min_eig(mats: Sequence[np.ndarray]) -> float:
+    """Smallest eigenvalue over the symmetric parts of ``mats``."""
     return min(float(np.linalg.eigvalsh(0.5 * (M + M.T))[0]) for M in mats)
 
 
@@ -113,32 +86,42 @@ def smallest_passing_gamma2(max_eig_at: Callable[[float], float], g2_start: floa
     return hi
 
 
-def certify(
-    setup: Theorem2Setup, v: VariableValues, lam2_s: float, lam3: float,
-    points: Iterable[tuple[float, ...]] | None = None,
-    gain_override: dict[tuple[float, ...], np.ndarray] | None = None,
-    tol: float = 1e-10, bisect_iters: int = 40,
-) -> Certificate:
-    """Re-check the returned variables with numpy and find the smallest passing gamma."""
-    pts = list(points) if points is not None else None
+def certify(lmis_at: Callable[[float], list[np.ndarray]], positive: Sequence[np.ndarray],
+            gamma2_start: float, *, n_points: int | None = None, where: str | None = None,
+            tol: float = 1e-10, bisect_iters: int = 40) -> Certificate:
+    """Re-check solver variables with numpy and find the smallest passing gamma.
+
+    Parameters
+    ----------
+    lmis_at:
+        gamma^2 -> the LMI (19) matrices at every checked point, with the solver's variables.
+    positive:
+        The matrices that must be positive definite (P~, S~, Q~, R~ where they are checked).
+    gamma2_start:
+        Where the search for a passing gamma^2 starts (the solver's gamma^2).
+    """
     # LMI (19) is affine in gamma^2: M(g2) = M0 + g2 E; build M0 and E once, bisect on stacks
-    lm0, ps = lmi_matrices(setup, v, 0.0, lam2_s, lam3, pts, gain_override)
-    lm1, _ = lmi_matrices(setup, v, 1.0, lam2_s, lam3, pts, gain_override)
-    M0 = np.stack(lm0)
-    E = np.stack(lm1) - M0
-    pmin = min_eig(ps)
-    nl = len(lm0)
+    M0 = np.stack(lmis_at(0.0))
+    E = np.stack(lmis_at(1.0)) - M0
+    pmin = min_eig(positive)
 
-    def worst(g2: float) -> tuple[float, float, int]:
-        return float(np.max(np.linalg.eigvalsh(M0 + g2 * E)[:, -1])), pmin, nl
+    def worst(g2: float) -> float:
+        return float(np.max(np.linalg.eigvalsh(M0 + g2 * E)[:, -1]))
 
-    g_hi = max(v.gamma2, 1e-6)
-    e_hi, pmin, nl = worst(g_hi)
-    npts = len(pts) if pts is not None else len(setup.points())
+    def result(outcome: CertOutcome, gamma: float, g2: float, lmi_eig: float) -> Certificate:
+        return Certificate(outcome, gamma, g2, lmi_eig, pmin, len(M0), n_points, where)
+
+    g_hi = max(gamma2_start, 1e-6)
+    e_hi = worst(g_hi)
     if pmin <= tol:
-        return Certificate(CertOutcome.NOT_POSITIVE, math.inf, g_hi, e_hi, pmin, npts, nl)
-    hi = smallest_passing_gamma2(lambda g2: worst(g2)[0], g_hi, tol, bisect_iters)
+        return result(CertOutcome.NOT_POSITIVE, math.inf, g_hi, e_hi)
+    hi = smallest_passing_gamma2(worst, g_hi, tol, bisect_iters)
     if hi is None:
-        return Certificate(CertOutcome.LMI_VIOLATED, math.inf, g_hi, e_hi, pmin, npts, nl)
-    e, _, _ = worst(hi)
-    return Certificate(CertOutcome.CERTIFIED, math.sqrt(hi), hi, e, pmin, npts, nl)
+        return result(CertOutcome.LMI_VIOLATED, math.inf, g_hi, e_hi)
+    return result(CertOutcome.CERTIFIED, math.sqrt(hi), hi, worst(hi))
+
+
+def not_certified(n_points: int | None = None, gamma2_checked: float = math.nan) -> Certificate:
+    """The certificate of a solve that returned no variables to check."""
+    return Certificate(CertOutcome.LMI_VIOLATED, math.inf, gamma2_checked, math.nan, math.nan, 0,
+                       n_points)

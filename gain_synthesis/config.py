@@ -13,9 +13,9 @@ from typing import Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
+from gain_synthesis.gridded import Theorem2Setup, Variant
 from gain_synthesis.model import ModelConstants, Scaling
 from gain_synthesis.paramdep import make_grid
-from gain_synthesis.theorem2 import Theorem2Setup, Variant
 from map_interfaces.errors import SynthesisConfigError, check_number
 
 DEFAULT_CONFIG_PATH = Path(__file__).resolve().parent / "configs" / "default.yaml"

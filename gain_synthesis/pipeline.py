@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from gain_synthesis.config import SynthesisConfig, parse_config
+from gain_synthesis.gridded import GriddedProblem
 from gain_synthesis.model import physical_gamma_lower_bound
 from gain_synthesis.search import PAPER_LAMBDAS, SearchResult, lambda_search
 from gain_synthesis.synthesize import (
@@ -29,7 +30,6 @@ from gain_synthesis.synthesize import (
     solve_design,
     variant_of,
 )
-from gain_synthesis.theorem2 import Theorem2Problem
 from lpv_controller_node.gain_grid import GainGrid
 
 
@@ -170,7 +170,7 @@ def _design_variant(task: tuple[dict[str, Any], str, SearchResult]
     setup = cfg.setup(variant_of(v))
     ranked = sorted((p for p in s.points if math.isfinite(p.gamma)), key=lambda p: p.gamma)
     design: DesignResult | None = None
-    problem = Theorem2Problem(setup)  # compiled once, re-solved for each lambda pair
+    problem = GriddedProblem(setup)  # compiled once, re-solved for each lambda pair
     for p in ranked[:4]:  # best search points first; the design grid may need another
         design = solve_design(setup, p.lambda2_s, p.lambda3, problem=problem)
         if design.certificate.ok:

@@ -35,23 +35,17 @@ theta is a (convex) superset of the attainable (theta, theta') pairs, hence suff
 from __future__ import annotations
 
 import itertools
-import math
-import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Literal
 
 import cvxpy as cp
 import numpy as np
 
-from gain_synthesis.certify import (
-    CertOutcome,
-    max_eig,
-    min_eig,
-    smallest_passing_gamma2,
-)
+from gain_synthesis.certify import Certificate, certify, max_eig, min_eig
+from gain_synthesis.gridded import Theorem2Setup
 from gain_synthesis.lmi import assemble_numpy, fill_lower, lmi19_blocks
 from gain_synthesis.model import N_STATE, DesignMatrices, design_matrices, scale_matrices
-from gain_synthesis.theorem2 import SolveOutcome, Theorem2Setup, _status_outcome
+from gain_synthesis.problem import Theorem2Problem
 from map_interfaces.errors import SynthesisConfigError, check_choice, check_number
 
 n = N_STATE
@@ -147,107 +141,72 @@ class PolyValues:
     gamma2: float
 
     def P_at(self, sig: Theta) -> np.ndarray:
-        return self.P[0] + sig[0] * self.P[1] + sig[1] * self.P[2]
+        return _P_at(self.P, sig)
 
 
-@dataclass(frozen=True)
-class PolyResult:
-    outcome: SolveOutcome
-    status: str
-    values: PolyValues | None
-    solve_time_s: float
-    lam2_s: float
-    lam3: float
-    margin: float = math.nan  # fixed-gamma problem only
-
-
-class PolytopicProblem:
+class PolytopicProblem(Theorem2Problem[PolyValues]):
     """LMI (19) at the (theta vertex, rate vertex) pairs; DPP in (lambda2, lambda3).
 
     ``fixed_gain`` (scaled, 1 x 3): analysis of a given constant gain, Y := K U (Theorem 1 with
     the closed loop substituted and the slack structure of the proof of Theorem 2).
-    ``fixed_gamma``: max-margin feasibility at a given gamma^2 (a Parameter): maximize t with
-    LMI (19) <= -t I and P~, S~, Q~, R~ >= t I (the fallback when the min-gamma answer is
-    inaccurate and fails the numpy re-check).
+    ``fixed_gamma``: max-margin feasibility at a given gamma^2 (see :class:`Theorem2Problem`), the
+    fallback when the min-gamma answer is inaccurate and fails the numpy re-check.
     """
 
     def __init__(self, setup: Theorem2Setup, region: ThetaRegion,
                  fixed_gain: np.ndarray | None = None, fixed_gamma: bool = False) -> None:
-        self.setup, self.region = setup, region
+        self.region = region
         self.fixed_gain = None if fixed_gain is None else np.asarray(fixed_gain).reshape(1, n)
-        self.lam2 = cp.Parameter(name="lambda2_scaled", value=1.0)
-        self.lam3 = cp.Parameter(name="lambda3", value=0.0)
+        super().__init__(setup, fixed_gamma)
+
+    def _declare_variables(self) -> None:
         self.P = [cp.Variable((n, n), symmetric=True, name=f"P{i}") for i in range(3)]
         self.S = cp.Variable((n, n), symmetric=True, name="S")
         self.U = cp.Variable((n, n), name="U")
         self.Yv = cp.Variable((1, n), name="Y")
         self.Q = cp.Variable((n, n), symmetric=True, name="Q")
         self.R = cp.Variable((n, n), symmetric=True, name="R")
-        self.fixed_gamma = fixed_gamma
-        self.g: cp.Parameter | cp.Variable
-        self.t: cp.Variable | None = None
-        eps: Any
-        if fixed_gamma:
-            self.g = cp.Parameter(nonneg=True, name="gamma2_scaled", value=1.0)
-            self.t = cp.Variable(name="margin")
-            eps = self.t
-        else:
-            self.g = cp.Variable(nonneg=True, name="gamma2_scaled")
-            eps = setup.margin
+
+    def _constraints(self, gamma2: Any, margin: Any) -> list[cp.Constraint]:
+        setup, region = self.setup, self.region
         Y: Any = self.Yv if self.fixed_gain is None else self.fixed_gain @ self.U
-        gs = setup.scaling.gamma2_scale
         cons: list[cp.Constraint] = []
         for theta in region.vertices:
             m = matrices_at_theta(setup, theta)
-            sig = region.sigma(theta)
-            Pt = self.P[0] + sig[0] * self.P[1] + sig[1] * self.P[2]
+            Pt = _P_at(self.P, region.sigma(theta))
             for rd in region.rate_vertices():
-                Pdot = _pdot(self.P, rd, region, setup)
-                blocks = lmi19_blocks(m, Pt, Pdot, self.S, self.Q, self.R, self.U, Y, gs * self.g,
-                                      self.lam2, self.lam3, setup.tau_n, setup.mu, setup.F)
+                blocks = lmi19_blocks(m, Pt, _pdot(self.P, rd, region, setup), self.S, self.Q,
+                                      self.R, self.U, Y, gamma2, self.lam2, self.lam3,
+                                      setup.tau_n, setup.mu, setup.F)
                 M = cp.bmat(fill_lower(blocks))
-                cons.append(0.5 * (M + M.T) << -eps * np.eye(M.shape[0]))
-            cons.append(Pt >> eps * np.eye(n))
-        cons += [self.S >> eps * np.eye(n), self.Q >> eps * np.eye(n), self.R >> eps * np.eye(n)]
-        if self.t is not None:
-            cons.append(self.t <= 1.0)
-            self.problem = cp.Problem(cp.Maximize(self.t), cons)
+                cons.append(0.5 * (M + M.T) << -margin * np.eye(M.shape[0]))
+            cons.append(Pt >> margin * np.eye(n))
+        cons += [self.S >> margin * np.eye(n), self.Q >> margin * np.eye(n),
+                 self.R >> margin * np.eye(n)]
+        return cons
+
+    @property
+    def n_lmis(self) -> int:
+        return len(self.region.vertices) * len(self.region.rate_vertices())
+
+    def _values(self, gamma2: float) -> PolyValues | None:
+        if any(x.value is None for x in (*self.P, self.S, self.U, self.Q, self.R)):
+            return None
+        U = np.array(self.U.value)
+        if self.fixed_gain is not None:
+            Y = self.fixed_gain @ U
+        elif self.Yv.value is None:
+            return None
         else:
-            self.problem = cp.Problem(cp.Minimize(self.g), cons)
-        self.n_lmis = len(region.vertices) * len(region.rate_vertices())
+            Y = np.array(self.Yv.value)
+        P0, P1, P2 = (np.array(p.value) for p in self.P)
+        return PolyValues((P0, P1, P2), np.array(self.S.value), U, Y, np.array(self.Q.value),
+                          np.array(self.R.value), gamma2)
 
-    def is_dpp(self) -> bool:
-        return bool(self.problem.is_dcp(dpp=True))  # type: ignore[call-arg]
 
-    def solve(self, lam2_s: float, lam3: float, gamma2: float | None = None) -> PolyResult:
-        """Solve at (lambda2 [s], lambda3); the fixed-gamma problem needs ``gamma2``."""
-        self.lam2.value = lam2_s / self.setup.scaling.time_scale_s
-        self.lam3.value = lam3
-        if isinstance(self.g, cp.Parameter):
-            if gamma2 is None:
-                raise ValueError("gamma2: required for the fixed-gamma problem")
-            self.g.value = gamma2 / self.setup.scaling.gamma2_scale
-        t0 = time.perf_counter()
-        try:
-            self.problem.solve(solver=self.setup.solver)
-            status, outcome = str(self.problem.status), _status_outcome(self.problem.status)
-        except cp.error.SolverError as exc:
-            status, outcome = f"solver_error: {exc}"[:200], SolveOutcome.SOLVER_ERROR
-        dt = time.perf_counter() - t0
-        vals = None
-        ok = outcome not in (SolveOutcome.INFEASIBLE, SolveOutcome.SOLVER_ERROR)
-        if self.t is not None:
-            ok = ok and self.t.value is not None and float(self.t.value) > 0
-        if ok and self.g.value is not None \
-                and self.U.value is not None:
-            Y = (np.array(self.Yv.value) if self.fixed_gain is None
-                 else self.fixed_gain @ np.array(self.U.value))
-            vals = PolyValues(tuple(np.array(p.value) for p in self.P),  # type: ignore[arg-type]
-                              np.array(self.S.value), np.array(self.U.value), Y,
-                              np.array(self.Q.value), np.array(self.R.value),
-                              float(self.g.value) * self.setup.scaling.gamma2_scale)
-        margin = float(self.t.value) if self.t is not None and self.t.value is not None else math.nan
-        return PolyResult(outcome, status, vals, dt, lam2_s, lam3, margin)
+def _P_at(P: Any, sig: Theta) -> Any:
+    """P~(theta) = P0 + sigma1 P1 + sigma2 P2 (cvxpy or numpy coefficients)."""
+    return P[0] + sig[0] * P[1] + sig[1] * P[2]
 
 
 def _pdot(P: Any, rd: Theta, region: ThetaRegion, setup: Theorem2Setup) -> Any:
@@ -256,24 +215,7 @@ def _pdot(P: Any, rd: Theta, region: ThetaRegion, setup: Theorem2Setup) -> Any:
     return (ts * rd[0] / region.half_range[0]) * P[1] + (ts * rd[1] / region.half_range[1]) * P[2]
 
 
-# --- numpy certificate -----------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class PolyCertificate:
-    """Numpy re-check at (theta, theta') pairs; gamma = smallest passing gamma (inf if none)."""
-
-    outcome: CertOutcome
-    gamma: float
-    max_lmi_eig: float
-    min_pos_eig: float
-    n_lmis: int
-    where: str
-    extra: dict[str, Any] = field(default_factory=dict)
-
-    @property
-    def ok(self) -> bool:
-        return self.outcome is CertOutcome.CERTIFIED
-
+# --- numpy re-check ---------------------------------------------------------------------------------
 
 def lmi_at(setup: Theorem2Setup, region: ThetaRegion, v: PolyValues, gamma2: float,
            lam2_s: float, lam3: float, theta: Theta, theta_dot: Theta,
@@ -291,35 +233,18 @@ def vertex_pairs(region: ThetaRegion) -> list[tuple[Theta, Theta]]:
     return [(t, r) for t in region.vertices for r in region.rate_vertices()]
 
 
-def certify_poly(setup: Theorem2Setup, region: ThetaRegion, v: PolyValues, lam2_s: float,
-                 lam3: float, pairs: list[tuple[Theta, Theta]] | None = None,
-                 gain_scaled: np.ndarray | None = None, where: str = "vertices",
-                 tol: float = 1e-10, bisect_iters: int = 40) -> PolyCertificate:
-    """Smallest gamma for which LMI (19) holds at every pair (default: all vertex pairs).
+def certify_on_vertices(setup: Theorem2Setup, region: ThetaRegion, v: PolyValues, lam2_s: float,
+                        lam3: float, gain_scaled: np.ndarray | None = None, tol: float = 1e-10,
+                        bisect_iters: int = 40) -> Certificate:
+    """Smallest gamma for which LMI (19) holds at every (theta vertex, rate vertex) pair.
 
-    Positivity: P~ at the theta of every pair (at the vertices this covers the region by
-    convexity), S~, Q~, R~.
+    Positivity: P~ at every theta vertex (which covers the region by convexity), S~, Q~, R~.
     """
-    prs = pairs if pairs is not None else vertex_pairs(region)
-    pos = [v.S, v.Q, v.R] + [v.P_at(region.sigma(t)) for t in {p[0] for p in prs}]
-    pmin = min_eig(pos)
-
-    # LMI (19) is affine in gamma^2: M(g2) = M0 + g2 E (built once, bisected on stacks)
-    M0 = np.stack([lmi_at(setup, region, v, 0.0, lam2_s, lam3, t, r, gain_scaled) for t, r in prs])
-    E = np.stack([lmi_at(setup, region, v, 1.0, lam2_s, lam3, t, r, gain_scaled)
-                  for t, r in prs]) - M0
-
-    def worst(g2: float) -> float:
-        return float(np.max(np.linalg.eigvalsh(M0 + g2 * E)[:, -1]))
-
-    g_hi = max(v.gamma2, 1e-6)
-    e_hi = worst(g_hi)
-    if pmin <= tol:
-        return PolyCertificate(CertOutcome.NOT_POSITIVE, math.inf, e_hi, pmin, len(prs), where)
-    hi = smallest_passing_gamma2(worst, g_hi, tol, bisect_iters)
-    if hi is None:
-        return PolyCertificate(CertOutcome.LMI_VIOLATED, math.inf, e_hi, pmin, len(prs), where)
-    return PolyCertificate(CertOutcome.CERTIFIED, math.sqrt(hi), worst(hi), pmin, len(prs), where)
+    pairs = vertex_pairs(region)
+    positive = [v.S, v.Q, v.R] + [v.P_at(region.sigma(t)) for t in region.vertices]
+    return certify(lambda g2: [lmi_at(setup, region, v, g2, lam2_s, lam3, t, r, gain_scaled)
+                               for t, r in pairs],
+                   positive, v.gamma2, where="vertices", tol=tol, bisect_iters=bisect_iters)
 
 
 def random_interior_pairs(box: tuple[tuple[float, float], ...], rates: tuple[float, ...],

@@ -17,9 +17,9 @@ from typing import Any
 
 import numpy as np
 
-from gain_synthesis.certify import certify
 from gain_synthesis.config import SynthesisConfig, parse_config
-from gain_synthesis.theorem2 import SolveOutcome, Theorem2Problem, Variant
+from gain_synthesis.gridded import GriddedProblem, Variant, certify_on_grid
+from gain_synthesis.problem import SolveOutcome
 
 PAPER_LAMBDAS = (10.45, -0.55)
 
@@ -58,12 +58,12 @@ def _init_worker(raw: dict[str, Any], points: int) -> None:
     _WORKER["problems"] = {}
 
 
-def _problem(variant: str) -> Theorem2Problem:
-    probs: dict[str, Theorem2Problem] = _WORKER["problems"]
+def _problem(variant: str) -> GriddedProblem:
+    probs: dict[str, GriddedProblem] = _WORKER["problems"]
     if variant not in probs:
         cfg: SynthesisConfig = _WORKER["cfg"]
         k = _WORKER["points"]
-        probs[variant] = Theorem2Problem(cfg.setup(Variant(variant), (k, k, 1)))
+        probs[variant] = GriddedProblem(cfg.setup(Variant(variant), (k, k, 1)))
     return probs[variant]
 
 
@@ -74,7 +74,7 @@ def evaluate_point(task: tuple[str, float, float]) -> LambdaPoint:
     r = pr.solve(lam2, lam3)
     gamma = math.inf
     if r.values is not None and r.outcome is not SolveOutcome.INFEASIBLE:
-        c = certify(pr.setup, r.values, lam2, lam3)
+        c = certify_on_grid(pr.setup, r.values, lam2, lam3)
         if c.ok:
             gamma = c.gamma
     return LambdaPoint(variant, lam2, lam3, gamma, r.status[:60], r.solve_time_s)

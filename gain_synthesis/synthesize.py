@@ -24,12 +24,19 @@ from typing import Any
 
 import numpy as np
 
-from gain_synthesis.certify import Certificate, certify
+from gain_synthesis.certify import Certificate, not_certified
 from gain_synthesis.config import SynthesisConfig
+from gain_synthesis.gridded import (
+    GriddedProblem,
+    Theorem2Setup,
+    VariableValues,
+    Variant,
+    certify_on_grid,
+)
 from gain_synthesis.model import gain_from_physical, gain_to_physical
 from gain_synthesis.paramdep import eval_param, make_grid
+from gain_synthesis.problem import SolveOutcome
 from gain_synthesis.search import SearchResult
-from gain_synthesis.theorem2 import SolveOutcome, Theorem2Problem, Theorem2Setup, Variant
 from gain_synthesis.verify import closed_loop as cl_matrices
 from gain_synthesis.verify import hinf_frozen, rightmost_root, sampled_spectral_radius
 from lpv_controller_node.gain_grid import GainGrid
@@ -52,19 +59,19 @@ class DesignResult:
 
 
 def solve_design(setup: Theorem2Setup, lam2: float, lam3: float, fallback: bool = True,
-                 problem: Theorem2Problem | None = None) -> DesignResult:
+                 problem: GriddedProblem | None = None) -> DesignResult:
     """Min-gamma solve of (19); fall back to the fixed-gamma bisection if it does not certify.
 
     Pass a compiled ``problem`` (same setup) to re-solve without recompiling.
     """
     t0 = time.perf_counter()
-    pr = problem if problem is not None else Theorem2Problem(setup)
+    pr = problem if problem is not None else GriddedProblem(setup)
     r = pr.solve(lam2, lam3)
     path = "min-gamma"
     cert = None
     values = r.values
     if values is not None and r.outcome is not SolveOutcome.INFEASIBLE:
-        cert = certify(setup, values, lam2, lam3)
+        cert = certify_on_grid(setup, values, lam2, lam3)
     if (cert is None or not cert.ok) and fallback:
         path = "fixed-gamma-bisection"
         values, cert = bisect_fixed_gamma(setup, lam2, lam3)
@@ -77,28 +84,26 @@ def solve_design(setup: Theorem2Setup, lam2: float, lam3: float, fallback: bool 
             Y = eval_param(values.Y, deps["Y"], s)
             gains[rho] = gain_to_physical(Y @ np.linalg.inv(U), setup.scaling, setup.constants)
     if cert is None:
-        from gain_synthesis.certify import CertOutcome
-
-        cert = Certificate(CertOutcome.LMI_VIOLATED, math.inf, math.nan, math.nan, math.nan,
-                           len(setup.points()), 0)
+        cert = not_certified(len(setup.points()))
     return DesignResult(setup.variant.value, lam2, lam3, cert, r.status[:80], path, gains, dt)
 
 
 def bisect_fixed_gamma(setup: Theorem2Setup, lam2: float, lam3: float,
                        gamma_lo: float = 1.0, gamma_hi: float = 1e5, iters: int = 14,
                        fixed_gains: dict[Rho, np.ndarray] | None = None
-                       ) -> tuple[Any, Certificate]:
+                       ) -> tuple[VariableValues | None, Certificate]:
     """Fallback: bisection on gamma of the max-margin feasibility problem, numpy-certified."""
-    pr = Theorem2Problem(setup, fixed_gamma=True, fixed_gains=fixed_gains)
-    best_vals, best_cert = None, None
+    pr = GriddedProblem(setup, fixed_gamma=True, fixed_gains=fixed_gains)
+    best_vals: VariableValues | None = None
+    best_cert: Certificate | None = None
     lo, hi = math.log(gamma_lo), math.log(gamma_hi)
     for _ in range(iters):
         mid = 0.5 * (lo + hi)
         g = math.exp(mid)
         r = pr.solve(lam2, lam3, gamma2=g * g)
         ok = False
-        if r.values is not None and r.extra.get("margin", -1.0) > 0:
-            c = certify(setup, r.values, lam2, lam3, gain_override=fixed_gains)
+        if r.values is not None and r.margin > 0:
+            c = certify_on_grid(setup, r.values, lam2, lam3, gain_override=fixed_gains)
             if c.ok:
                 ok = True
                 if best_cert is None or c.gamma < best_cert.gamma:
@@ -108,10 +113,7 @@ def bisect_fixed_gamma(setup: Theorem2Setup, lam2: float, lam3: float,
         else:
             lo = mid
     if best_cert is None:
-        from gain_synthesis.certify import CertOutcome
-
-        best_cert = Certificate(CertOutcome.LMI_VIOLATED, math.inf, gamma_hi**2, math.nan,
-                                math.nan, len(setup.points()), 0)
+        best_cert = not_certified(len(setup.points()), gamma_hi**2)
     return best_vals, best_cert
 
 
@@ -152,12 +154,13 @@ def certify_shipped(cfg: SynthesisConfig, setup: Theorem2Setup, gains: dict[Rho,
     sc, c = setup.scaling, setup.constants
     scaled = {rho: gain_from_physical(k, sc, c) for rho, k in gains.items()}
     t0 = time.perf_counter()
-    pr = Theorem2Problem(setup, fixed_gains=scaled)
+    pr = GriddedProblem(setup, fixed_gains=scaled)
     r = pr.solve(lam2, lam3)
     out: dict[str, Any] = {"method": "LMI (19) with Y = K U (Theorem 1, closed loop substituted)",
                            "lambda2_s": lam2, "lambda3": lam3, "solver_status": r.status[:80]}
     values = r.values
-    cert = None if values is None else certify(setup, values, lam2, lam3, gain_override=scaled)
+    cert = None if values is None else certify_on_grid(setup, values, lam2, lam3,
+                                                       gain_override=scaled)
     out["path"] = "min-gamma"
     if cert is None or not cert.ok:
         out["path"] = "fixed-gamma-bisection"
@@ -184,7 +187,7 @@ def certify_shipped(cfg: SynthesisConfig, setup: Theorem2Setup, gains: dict[Rho,
         key = (rho[0], rho[1], setup.grid.axes[2][0])
         pts.append(key)
         over[key] = gain_from_physical(g, sc, c)
-    fc = certify(setup, values, lam2, lam3, points=pts, gain_override=over)
+    fc = certify_on_grid(setup, values, lam2, lam3, points=pts, gain_override=over)
     out["fine_grid"] = {**_cert_dict(fc), "points_per_parameter": nf,
                         "note": "interpolated gains; same P~(rho), S~, U(rho) functions"}
     out["time_s"] = time.perf_counter() - t0

@@ -28,20 +28,21 @@ from typing import Any
 
 import numpy as np
 
+from gain_synthesis.certify import Certificate
 from gain_synthesis.config import SynthesisConfig
+from gain_synthesis.gridded import Theorem2Setup, Variant
 from gain_synthesis.model import gain_from_physical, gain_to_physical, physical_gamma_lower_bound
 from gain_synthesis.polytopic import (
-    PolyCertificate,
     PolytopicProblem,
     PolyValues,
     ThetaRegion,
-    certify_poly,
+    certify_on_vertices,
     check_points,
     random_interior_pairs,
     theta_region,
 )
+from gain_synthesis.problem import SolveOutcome
 from gain_synthesis.synthesize import build_gain_grid, closed_loop_checks, implementation_gain
-from gain_synthesis.theorem2 import SolveOutcome, Theorem2Setup, Variant
 from lpv_controller_node.gain_grid import GainGrid
 from map_interfaces.errors import GainGridError
 
@@ -56,7 +57,7 @@ class PolySolve:
     lam3: float
     gamma: float
     values: PolyValues | None
-    certificate: PolyCertificate | None
+    certificate: Certificate | None
     path: str
     status: str
 
@@ -80,8 +81,8 @@ class PolySolver:
         r = self.min_problem.solve(lam2_s, lam3)
         self.n_solves += 1
         if r.values is not None:
-            c = certify_poly(self.setup, self.region, r.values, lam2_s, lam3,
-                             gain_scaled=self.gain)
+            c = certify_on_vertices(self.setup, self.region, r.values, lam2_s, lam3,
+                                    gain_scaled=self.gain)
             if c.ok:
                 return PolySolve(lam2_s, lam3, c.gamma, r.values, c, "min-gamma", r.status)
         if r.values is None or r.outcome is SolveOutcome.INFEASIBLE:
@@ -90,10 +91,10 @@ class PolySolver:
             g2 = r.values.gamma2 * f * f
             rm = self._max_margin().solve(lam2_s, lam3, gamma2=g2)
             self.n_solves += 1
-            if rm.values is None:
+            if rm.values is None or not rm.margin > 0:
                 continue
-            c = certify_poly(self.setup, self.region, rm.values, lam2_s, lam3,
-                             gain_scaled=self.gain)
+            c = certify_on_vertices(self.setup, self.region, rm.values, lam2_s, lam3,
+                                    gain_scaled=self.gain)
             if c.ok:
                 return PolySolve(lam2_s, lam3, c.gamma, rm.values, c,
                                  f"max-margin at {f} x solver gamma", r.status)
@@ -128,7 +129,7 @@ def _axes(cfg: SynthesisConfig) -> tuple[tuple[float, ...], tuple[float, ...]]:
             tuple(float(v) for v in np.linspace(s.lambda3[0], s.lambda3[1], n3)))
 
 
-def cert_summary(c: PolyCertificate | None) -> dict[str, Any]:
+def cert_summary(c: Certificate | None) -> dict[str, Any]:
     if c is None:
         return {"outcome": "not_certified"}
     return {"outcome": c.outcome.value, "gamma": _f(c.gamma), "max_lmi_eig": _f(c.max_lmi_eig),

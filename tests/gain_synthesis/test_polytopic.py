@@ -10,10 +10,11 @@ import numpy as np
 import pytest
 
 from gain_synthesis.config import load_config
+from gain_synthesis.gridded import Variant
 from gain_synthesis.model import gain_from_physical
 from gain_synthesis.polytopic import (
     PolytopicProblem,
-    certify_poly,
+    certify_on_vertices,
     check_points,
     matrices_at_theta,
     random_interior_pairs,
@@ -23,7 +24,6 @@ from gain_synthesis.polytopic import (
     theta_rate_bounds,
     theta_region,
 )
-from gain_synthesis.theorem2 import Variant
 from gain_synthesis.whole_box import PolySolver
 from lpv_controller_node.gain_grid import load_gain_grid
 from map_interfaces.errors import SynthesisConfigError
@@ -108,10 +108,10 @@ def test_corrupted_gain_fails(shipped_whole_box) -> None:  # noqa: ANN001
     _g, _cfg, setup, reg, Ks, lam, res = shipped_whole_box
     bad = Ks.copy()
     bad[0, 0] = -bad[0, 0]  # positive feedback on x: unstable, no certificate may exist
-    c = certify_poly(setup, reg, res.values, *lam, gain_scaled=bad)
+    c = certify_on_vertices(setup, reg, res.values, *lam, gain_scaled=bad)
     assert not c.ok and math.isinf(c.gamma)
     r = PolytopicProblem(setup, reg, fixed_gain=bad).solve(*lam)
-    assert r.values is None or not certify_poly(setup, reg, r.values, *lam, gain_scaled=bad).ok
+    assert r.values is None or not certify_on_vertices(setup, reg, r.values, *lam, gain_scaled=bad).ok
 
 
 def test_polytopic_problem_is_dpp() -> None:

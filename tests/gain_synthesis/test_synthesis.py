@@ -9,11 +9,10 @@ import warnings
 import numpy as np
 import pytest
 
-from gain_synthesis.certify import certify
 from gain_synthesis.config import load_config
+from gain_synthesis.gridded import GriddedProblem, Variant, certify_on_grid
 from gain_synthesis.model import physical_gamma_lower_bound
 from gain_synthesis.synthesize import implementation_gain, solve_design
-from gain_synthesis.theorem2 import Theorem2Problem, Variant
 from gain_synthesis.verify import closed_loop, hinf_frozen, rightmost_root, sampled_spectral_radius
 
 warnings.filterwarnings("ignore", message="Solution may be inaccurate")
@@ -24,7 +23,7 @@ def _cfg(points: int = 1):  # noqa: ANN202
 
 
 def test_problem_is_dpp_and_resolve_is_faster_than_compile() -> None:
-    pr = Theorem2Problem(_cfg(3).setup(Variant.RIGOROUS))
+    pr = GriddedProblem(_cfg(3).setup(Variant.RIGOROUS))
     assert pr.is_dpp()
     t0 = time.perf_counter()
     pr.solve(113.7, 0.3)
@@ -61,21 +60,21 @@ def test_single_point_design_is_certified_and_consistent(variant: Variant) -> No
 
 def test_paper_lambdas_are_not_certified_at_a_frozen_point() -> None:
     setup = _cfg(1).setup(Variant.PAPER)
-    pr = Theorem2Problem(setup)
+    pr = GriddedProblem(setup)
     r = pr.solve(10.45, -0.55)
-    ok = r.values is not None and certify(setup, r.values, 10.45, -0.55).ok
+    ok = r.values is not None and certify_on_grid(setup, r.values, 10.45, -0.55).ok
     assert not ok
 
 
 def test_certificate_rejects_perturbed_variables() -> None:
     """The numpy check is not a rubber stamp: flipping Q~'s sign must fail positivity."""
     setup = _cfg(1).setup(Variant.RIGOROUS)
-    pr = Theorem2Problem(setup)
+    pr = GriddedProblem(setup)
     r = pr.solve(113.7, 0.3)
     assert r.values is not None
     from dataclasses import replace
 
     bad = replace(r.values, Q=-r.values.Q)
-    c = certify(setup, bad, 113.7, 0.3)
+    c = certify_on_grid(setup, bad, 113.7, 0.3)
     assert not c.ok and math.isinf(c.gamma)
-    assert np.isfinite(certify(setup, r.values, 113.7, 0.3).gamma)
+    assert np.isfinite(certify_on_grid(setup, r.values, 113.7, 0.3).gamma)
