@@ -67,7 +67,7 @@ def main() -> None:
             bench(points, v)
     bench_polytopic()
     if not a.skip_full:
-        from gain_synthesis.pipeline import run_synthesis
+        from gain_synthesis.gridded_design import run_synthesis
 
         t0 = time.perf_counter()
         run = run_synthesis(load_config(), show_progress=False, log=lambda *_: None)

@@ -19,8 +19,8 @@ import numpy as np
 
 from gain_synthesis.config import load_config, parse_config
 from gain_synthesis.gridded import Variant
+from gain_synthesis.gridded_design import certify_shipped
 from gain_synthesis.paramdep import DesignGrid
-from gain_synthesis.synthesize import certify_shipped
 from lpv_controller_node.gain_grid import load_gain_grid
 from map_interfaces.errors import GainGridError, check_choice
 
@@ -45,7 +45,7 @@ def analyze_grid_file(gains: str | Path | None, config: str | Path | None = None
         lams.append((float(grid.design["lambda2_s"]), float(grid.design["lambda3"])))
     lams += [lam for lam in DEFAULT_LAMBDAS if lam not in lams]
     if grid.design.get("variant") == "polytopic":
-        from gain_synthesis.whole_box import analyze_whole_box
+        from gain_synthesis.polytopic_design import analyze_whole_box
 
         out = analyze_whole_box(cfg, grid, lams)
         out.update(gains_file=str(gains) if gains is not None else "shipped default",

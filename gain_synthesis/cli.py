@@ -23,7 +23,7 @@ INPUT_ERRORS = (MapTestbedConfigError, GainGridFileError)
 
 
 def _synthesize(args: argparse.Namespace) -> int:
-    from gain_synthesis.pipeline import SynthesisStatus, run_synthesis
+    from gain_synthesis.gridded_design import SynthesisStatus, run_synthesis
     from lpv_controller_node.gain_grid import save_gain_grid
 
     try:
@@ -39,7 +39,7 @@ def _synthesize(args: argparse.Namespace) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     if args.form == "polytopic":
-        from gain_synthesis.whole_box import run_whole_box
+        from gain_synthesis.polytopic_design import run_whole_box
 
         wb = run_whole_box(cfg, command=" ".join(sys.argv))
         digest = save_gain_grid(wb.grid, args.out)

@@ -13,7 +13,6 @@ Only :mod:`scenarios.closed_loop`, :mod:`scenarios.schema` and :mod:`scenarios.m
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -125,7 +124,3 @@ def tracking_metrics(controller: str, gain_grid: GainGrid | None = None,
     return TrackingMetrics(controller, float(m.iae_mmhg_s),
                            tuple(float(s.settling_time_s) for s in m.steps),
                            float(m.time_in_band_fraction))
-
-
-def finite_or_str(x: float) -> float | str:
-    return float(x) if math.isfinite(x) else str(x)

@@ -24,7 +24,8 @@ CORE_MODULES = [
     "scenarios.cohort_cli",
     "scenarios.reproduction",
     "gain_synthesis.cli",
-    "gain_synthesis.pipeline",
+    "gain_synthesis.gridded_design",
+    "gain_synthesis.polytopic_design",
     "gain_synthesis",
 ]
 

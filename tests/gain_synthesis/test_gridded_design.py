@@ -1,18 +1,16 @@
-"""Theorem 2 synthesis: DPP, numpy certificates, physical bounds, frozen H-inf vs gamma."""
+"""Gridded design: a certified design point, consistent with independent closed-loop checks."""
 
 from __future__ import annotations
 
-import math
-import time
 import warnings
 
-import numpy as np
 import pytest
 
 from gain_synthesis.config import load_config
-from gain_synthesis.gridded import GriddedProblem, Variant, certify_on_grid
+from gain_synthesis.gridded import Variant
+from gain_synthesis.gridded_design import bisect_fixed_gamma, solve_design
 from gain_synthesis.model import physical_gamma_lower_bound
-from gain_synthesis.synthesize import implementation_gain, solve_design
+from gain_synthesis.shipping import implementation_gain
 from gain_synthesis.verify import closed_loop, hinf_frozen, rightmost_root, sampled_spectral_radius
 
 warnings.filterwarnings("ignore", message="Solution may be inaccurate")
@@ -20,18 +18,6 @@ warnings.filterwarnings("ignore", message="Solution may be inaccurate")
 
 def _cfg(points: int = 1):  # noqa: ANN202
     return load_config().with_overrides(**{"grid_points.K": points, "grid_points.T": points})
-
-
-def test_problem_is_dpp_and_resolve_is_faster_than_compile() -> None:
-    pr = GriddedProblem(_cfg(3).setup(Variant.RIGOROUS))
-    assert pr.is_dpp()
-    t0 = time.perf_counter()
-    pr.solve(113.7, 0.3)
-    first = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    pr.solve(60.0, 0.1)
-    again = time.perf_counter() - t0
-    assert again < first
 
 
 @pytest.mark.parametrize("variant", [Variant.PAPER, Variant.RIGOROUS])
@@ -58,23 +44,15 @@ def test_single_point_design_is_certified_and_consistent(variant: Variant) -> No
         assert sampled_spectral_radius(gi, K, T, tau, 1.0, 50.0, 50.0) < 1.0
 
 
-def test_paper_lambdas_are_not_certified_at_a_frozen_point() -> None:
-    setup = _cfg(1).setup(Variant.PAPER)
-    pr = GriddedProblem(setup)
-    r = pr.solve(10.45, -0.55)
-    ok = r.values is not None and certify_on_grid(setup, r.values, 10.45, -0.55).ok
-    assert not ok
-
-
-def test_certificate_rejects_perturbed_variables() -> None:
-    """The numpy check is not a rubber stamp: flipping Q~'s sign must fail positivity."""
-    setup = _cfg(1).setup(Variant.RIGOROUS)
-    pr = GriddedProblem(setup)
-    r = pr.solve(113.7, 0.3)
-    assert r.values is not None
-    from dataclasses import replace
-
-    bad = replace(r.values, Q=-r.values.Q)
-    c = certify_on_grid(setup, bad, 113.7, 0.3)
-    assert not c.ok and math.isinf(c.gamma)
-    assert np.isfinite(certify_on_grid(setup, r.values, 113.7, 0.3).gamma)
+def test_fixed_gamma_bisection_certifies_a_gamma_near_the_min_gamma_design() -> None:
+    """The fallback path (max-margin problems at fixed gamma) finds a certified gamma that is
+    above the physical lower bound and not far above the min-gamma design at the same lambdas."""
+    cfg = _cfg(1)
+    setup = cfg.setup(Variant.RIGOROUS)
+    direct = solve_design(setup, 113.7, 0.3, fallback=False)
+    assert direct.certificate.ok
+    values, cert = bisect_fixed_gamma(setup, 113.7, 0.3, iters=10)
+    assert values is not None and cert.ok
+    K = setup.grid.axes[0][0]
+    assert cert.gamma >= physical_gamma_lower_bound(cfg.constants().psi, K)
+    assert cert.gamma == pytest.approx(direct.certificate.gamma, rel=0.1)

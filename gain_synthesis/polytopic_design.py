@@ -1,11 +1,11 @@
-"""Whole-box design: polytopic Theorem 2 (:mod:`gain_synthesis.polytopic`) -> gain-grid file.
+"""The whole-box design (``synthesize --form polytopic``): polytopic Theorem 2 -> gain-grid file.
 
-Pipeline:
+Steps:
 
-1. (lambda2, lambda3) search (coarse log/linear grid + pattern-search refinement) of the
+1. (lambda2, lambda3) compass search (:func:`gain_synthesis.search.compass_search`) of the
    polytopic LMI (19) with one constant gain (Y, U constant; P~ affine in theta);
 2. design gain K = Y U^-1 and its quasi-static implementation gain (k_u = 0, see
-   :func:`gain_synthesis.synthesize.implementation_gain`) if ``reduce_filter_gain``;
+   :func:`gain_synthesis.shipping.implementation_gain`) if ``reduce_filter_gain``;
 3. certificate of the *shipped* gain: the same polytopic LMI with Y := K U, re-searched over the
    lambdas, numpy-checked at all (theta vertex, rate vertex) pairs, which covers the whole box by
    convexity, and spot-checked at random admissible interior points (K, T, K', T');
@@ -18,11 +18,9 @@ max-margin problem at a slightly larger gamma.
 
 from __future__ import annotations
 
-import datetime as _dt
 import math
 import time
 import warnings
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -31,7 +29,7 @@ import numpy as np
 from gain_synthesis.certify import Certificate
 from gain_synthesis.config import SynthesisConfig
 from gain_synthesis.gridded import Theorem2Setup, Variant
-from gain_synthesis.model import gain_from_physical, gain_to_physical, physical_gamma_lower_bound
+from gain_synthesis.model import gain_from_physical, gain_to_physical
 from gain_synthesis.polytopic import (
     PolytopicProblem,
     PolyValues,
@@ -42,7 +40,21 @@ from gain_synthesis.polytopic import (
     theta_region,
 )
 from gain_synthesis.problem import SolveOutcome
-from gain_synthesis.synthesize import build_gain_grid, closed_loop_checks, implementation_gain
+from gain_synthesis.search import CompassResult, Task, compass_search, lambda_axes
+from gain_synthesis.shipping import (
+    IMPLEMENTATION_RULE,
+    box_record,
+    build_gain_grid,
+    certificate_summary,
+    checks_pass,
+    closed_loop_checks,
+    constant_gains,
+    delay_record,
+    finite_or_str,
+    gamma_record,
+    implementation_gain,
+    provenance,
+)
 from lpv_controller_node.gain_grid import GainGrid
 from map_interfaces.errors import GainGridError
 
@@ -50,19 +62,19 @@ FALLBACK_GAMMA_FACTORS = (1.02, 1.1, 1.5)
 
 
 @dataclass(frozen=True)
-class PolySolve:
+class PolytopicSolve:
     """A numpy-certified polytopic solve at one lambda pair (gamma = inf if not certified)."""
 
-    lam2_s: float
-    lam3: float
+    lambda2_s: float
+    lambda3: float
     gamma: float
     values: PolyValues | None
     certificate: Certificate | None
     path: str
-    status: str
+    solver_status: str
 
 
-class PolySolver:
+class PolytopicSolver:
     """Compiled min-gamma and max-margin problems; certified solve at any (lambda2, lambda3)."""
 
     def __init__(self, setup: Theorem2Setup, region: ThetaRegion,
@@ -77,67 +89,37 @@ class PolySolver:
             self._mm = PolytopicProblem(self.setup, self.region, self.gain, fixed_gamma=True)
         return self._mm
 
-    def solve(self, lam2_s: float, lam3: float) -> PolySolve:
+    def _certify(self, values: PolyValues, lam2_s: float, lam3: float) -> Certificate:
+        return certify_on_vertices(self.setup, self.region, values, lam2_s, lam3,
+                                   gain_scaled=self.gain)
+
+    def solve(self, lam2_s: float, lam3: float) -> PolytopicSolve:
         r = self.min_problem.solve(lam2_s, lam3)
         self.n_solves += 1
         if r.values is not None:
-            c = certify_on_vertices(self.setup, self.region, r.values, lam2_s, lam3,
-                                    gain_scaled=self.gain)
+            c = self._certify(r.values, lam2_s, lam3)
             if c.ok:
-                return PolySolve(lam2_s, lam3, c.gamma, r.values, c, "min-gamma", r.status)
+                return PolytopicSolve(lam2_s, lam3, c.gamma, r.values, c, "min-gamma", r.status)
         if r.values is None or r.outcome is SolveOutcome.INFEASIBLE:
-            return PolySolve(lam2_s, lam3, math.inf, None, None, "min-gamma", r.status)
+            return PolytopicSolve(lam2_s, lam3, math.inf, None, None, "min-gamma", r.status)
         for f in FALLBACK_GAMMA_FACTORS:
-            g2 = r.values.gamma2 * f * f
-            rm = self._max_margin().solve(lam2_s, lam3, gamma2=g2)
+            rm = self._max_margin().solve(lam2_s, lam3, gamma2=r.values.gamma2 * f * f)
             self.n_solves += 1
             if rm.values is None or not rm.margin > 0:
                 continue
-            c = certify_on_vertices(self.setup, self.region, rm.values, lam2_s, lam3,
-                                    gain_scaled=self.gain)
+            c = self._certify(rm.values, lam2_s, lam3)
             if c.ok:
-                return PolySolve(lam2_s, lam3, c.gamma, rm.values, c,
-                                 f"max-margin at {f} x solver gamma", r.status)
-        return PolySolve(lam2_s, lam3, math.inf, None, None, "failed", r.status)
+                return PolytopicSolve(lam2_s, lam3, c.gamma, rm.values, c,
+                                      f"max-margin at {f} x solver gamma", r.status)
+        return PolytopicSolve(lam2_s, lam3, math.inf, None, None, "failed", r.status)
 
+    def search(self, lambda2_axis_s: tuple[float, ...], lambda3_axis: tuple[float, ...],
+               iterations: int) -> CompassResult[PolytopicSolve]:
+        """Compass search of the certified gamma over (lambda2, lambda3), one solve at a time."""
+        def evaluate(tasks: list[Task]) -> list[PolytopicSolve]:
+            return [self.solve(lam2, lam3) for _track, lam2, lam3 in tasks]
 
-def pattern_search(solve: Callable[[float, float], PolySolve], l2_axis: tuple[float, ...],
-                   l3_axis: tuple[float, ...], iterations: int) -> tuple[PolySolve, list[PolySolve]]:
-    """Coarse grid, then compass search in (log lambda2, lambda3) halving the step on failure."""
-    pts = [solve(a, b) for a in l2_axis for b in l3_axis]
-    best = min(pts, key=lambda p: p.gamma)
-    s2 = math.log(l2_axis[1] / l2_axis[0]) / 2 if len(l2_axis) > 1 else 0.3
-    s3 = (l3_axis[1] - l3_axis[0]) / 2 if len(l3_axis) > 1 else 0.1
-    for _ in range(iterations):
-        if not math.isfinite(best.gamma):
-            break
-        cand = [solve(best.lam2_s * math.exp(d2 * s2), best.lam3 + d3 * s3)
-                for d2, d3 in ((1, 0), (-1, 0), (0, 1), (0, -1))]
-        pts += cand
-        c = min(cand, key=lambda p: p.gamma)
-        if c.gamma < best.gamma:
-            best = c
-        else:
-            s2, s3 = s2 / 2, s3 / 2
-    return best, pts
-
-
-def _axes(cfg: SynthesisConfig) -> tuple[tuple[float, ...], tuple[float, ...]]:
-    s = cfg.model.lambda_search
-    n2, n3 = s.coarse_points
-    return (tuple(float(v) for v in np.geomspace(s.lambda2_s[0], s.lambda2_s[1], n2)),
-            tuple(float(v) for v in np.linspace(s.lambda3[0], s.lambda3[1], n3)))
-
-
-def cert_summary(c: Certificate | None) -> dict[str, Any]:
-    if c is None:
-        return {"outcome": "not_certified"}
-    return {"outcome": c.outcome.value, "gamma": _f(c.gamma), "max_lmi_eig": _f(c.max_lmi_eig),
-            "min_pos_eig": _f(c.min_pos_eig), "n_lmis": c.n_lmis, "where": c.where}
-
-
-def _f(x: float) -> float | str:
-    return float(x) if math.isfinite(x) else str(x)
+        return compass_search(evaluate, lambda2_axis_s, lambda3_axis, iterations)[None]
 
 
 @dataclass(frozen=True)
@@ -158,12 +140,13 @@ def run_whole_box(cfg: SynthesisConfig, n_interior: int | None = None, command: 
     setup = cfg.setup(Variant.RIGOROUS)
     region = theta_region(cfg.box, setup.rate_bounds, wb.theta_region)
     sc, c = setup.scaling, setup.constants
-    l2_axis, l3_axis = _axes(cfg)
+    l2_axis, l3_axis = lambda_axes(cfg)
     iters = m.lambda_search.refine_iterations
-    design_solver = PolySolver(setup, region)
-    best, pts = pattern_search(design_solver.solve, l2_axis, l3_axis, iters)
-    log(f"[whole-box] design search: {len(pts)} points, best ({best.lam2_s:.4g}, "
-        f"{best.lam3:.3g}) gamma {best.gamma:.4g} ({time.perf_counter() - t0:.1f} s)")
+    design_solver = PolytopicSolver(setup, region)
+    found = design_solver.search(l2_axis, l3_axis, iters)
+    best, pts = found.best, list(found.points)
+    log(f"[whole-box] design search: {len(pts)} points, best ({best.lambda2_s:.4g}, "
+        f"{best.lambda3:.3g}) gamma {best.gamma:.4g} ({time.perf_counter() - t0:.1f} s)")
     if best.values is None:
         raise RuntimeError("whole-box: no certified polytopic design")
     v = best.values
@@ -171,44 +154,42 @@ def run_whole_box(cfg: SynthesisConfig, n_interior: int | None = None, command: 
     K_ship = (implementation_gain(K_design, c.Lambda_per_s, c.Omega_per_s)
               if m.implementation.reduce_filter_gain else K_design.copy())
     Ks = gain_from_physical(K_ship, sc, c)
-    ship_solver = PolySolver(setup, region, fixed_gain_scaled=Ks)
-    ship, ship_pts = pattern_search(ship_solver.solve, (best.lam2_s,), (best.lam3,), iters)
+    ship_solver = PolytopicSolver(setup, region, fixed_gain_scaled=Ks)
+    found = ship_solver.search((best.lambda2_s,), (best.lambda3,), iters)
+    ship, ship_pts = found.best, list(found.points)
     if not math.isfinite(ship.gamma):  # the design lambdas may not suit the shipped gain
-        ship, more = pattern_search(ship_solver.solve, l2_axis, l3_axis, iters)
-        ship_pts += more
-    log(f"[whole-box] shipped-gain certificate ({ship.lam2_s:.4g}, {ship.lam3:.3g}) gamma "
+        found = ship_solver.search(l2_axis, l3_axis, iters)
+        ship = found.best
+        ship_pts += found.points
+    log(f"[whole-box] shipped-gain certificate ({ship.lambda2_s:.4g}, {ship.lambda3:.3g}) gamma "
         f"{ship.gamma:.4g} ({time.perf_counter() - t0:.1f} s)")
     certificate = "none"
     interior: dict[str, Any] = {"outcome": "not_run"}
     if ship.values is not None and ship.certificate is not None and ship.certificate.ok:
         pairs = random_interior_pairs(cfg.box, setup.rate_bounds, n_interior, seed=0)
-        lm, pm = check_points(setup, region, ship.values, ship.gamma, ship.lam2_s, ship.lam3,
-                              pairs, gain_scaled=Ks)
+        lm, pm = check_points(setup, region, ship.values, ship.gamma, ship.lambda2_s,
+                              ship.lambda3, pairs, gain_scaled=Ks)
         interior = {"outcome": "passed" if (lm < 0 and pm > 0) else "failed",
                     "n_points": n_interior, "max_lmi_eig": lm, "min_P_eig": pm,
                     "sampling": "uniform K, T in the box and K', T' in the rate box, seed 0; "
                                 "LMI at the certified gamma"}
         certificate = "whole-box" if interior["outcome"] == "passed" else "none"
     gamma_ship = ship.gamma if certificate == "whole-box" else math.inf
-    tmp = _grid(cfg, setup, K_ship, certificate, {}, {}, {})
-    checks = closed_loop_checks(cfg, tmp, gamma_ship)
+    gains = constant_gains(setup, K_ship)
+    checks = closed_loop_checks(cfg, build_gain_grid(cfg, gains, setup, certificate, {}, {}, {}),
+                                gamma_ship)
     log(f"[whole-box] closed-loop checks: {time.perf_counter() - t0:.1f} s")
-    bound = physical_gamma_lower_bound(c.psi, cfg.box[0][0]) * c.Lambda_per_s / c.Omega_per_s
     design = {
         "theorem": "Theorem 2, LMI (19), polytopic form in theta = (1/T, K/T): P~ affine in "
                    "theta, S~, U, Q~, R~, Y constant (one robust gain K = Y U^-1)",
         "variant": "polytopic",
         "gamma": gamma_ship,
         "gamma_design_gains": best.gamma,
-        "gamma_refers_to": f"z = [phi x_e, psi u_a], x_e in mmHg * ({c.xe_time_unit_s} s), "
-                           "w = [r, d_o] in mmHg, u_a in ml/h",
-        "xe_time_unit_s": c.xe_time_unit_s,
-        "gamma_lower_bound_sqrt2_psi_over_Kmin": bound,
-        "lambda2_s": ship.lam2_s, "lambda3": ship.lam3,
-        "design_lambdas": {"lambda2_s": best.lam2_s, "lambda3": best.lam3,
-                           "solver_status": best.status, "path": best.path},
-        "box": {"K_mmhg_h_per_ml": list(cfg.box[0]), "T_s": list(cfg.box[1]),
-                "tau_s": list(cfg.box[2])},
+        **gamma_record(cfg),
+        "lambda2_s": ship.lambda2_s, "lambda3": ship.lambda3,
+        "design_lambdas": {"lambda2_s": best.lambda2_s, "lambda3": best.lambda3,
+                           "solver_status": best.solver_status, "path": best.path},
+        "box": box_record(cfg),
         "theta_region": {"kind": region.kind,
                          "vertices_theta1_per_s_theta2_mmhg_h_per_ml_s": [list(t)
                                                                           for t in region.vertices],
@@ -216,31 +197,32 @@ def run_whole_box(cfg: SynthesisConfig, n_interior: int | None = None, command: 
                          "rate_bound_derivation": "|theta1'| <= nu_T/T_lo^2, |theta2'| <= "
                                                   "nu_K/T_lo + K_hi nu_T/T_lo^2"},
         "rate_bounds": dict(cfg.raw["rate_bounds"]),
-        "tau_n_s": m.tau_n_s, "mu_s": m.mu_s, "nu_tau": m.nu_tau, "F_nu_tau": setup.F,
-        "weights": {"phi": c.phi, "psi": c.psi},
+        **delay_record(cfg, setup),
         "scaling": dict(cfg.raw["scaling"]),
-        "solver": {"name": m.solver.name, "status": ship.status, "path": ship.path,
+        "solver": {"name": m.solver.name, "status": ship.solver_status, "path": ship.path,
                    "margin": m.solver.margin},
         "implementation": {
             "reduce_filter_gain": m.implementation.reduce_filter_gain,
-            "rule": "k' = k Lambda/(Lambda - Omega k_u) on (x, x_e), k_u' = 0",
+            "rule": IMPLEMENTATION_RULE,
             "design_gain": K_design.reshape(3).tolist(),
             "shipped_gain": K_ship.reshape(3).tolist(),
             "gain_table": "the shipped gain at every node (constant; exact under interpolation)",
         },
-        "search": {"design_points": [[p.lam2_s, p.lam3, _f(p.gamma)] for p in pts],
-                   "shipped_points": [[p.lam2_s, p.lam3, _f(p.gamma)] for p in ship_pts],
+        "search": {"design_points": [[p.lambda2_s, p.lambda3, finite_or_str(p.gamma)]
+                                     for p in pts],
+                   "shipped_points": [[p.lambda2_s, p.lambda3, finite_or_str(p.gamma)]
+                                      for p in ship_pts],
                    "lambda2_axis_s": list(l2_axis), "lambda3_axis": list(l3_axis)},
     }
     verification = {
         "numpy_recheck": {
             "method": "polytopic LMI (19) with Y = K U (Theorem 1, closed loop substituted)",
-            "lambda2_s": ship.lam2_s, "lambda3": ship.lam3,
-            "vertices": {**cert_summary(ship.certificate),
+            "lambda2_s": ship.lambda2_s, "lambda3": ship.lambda3,
+            "vertices": {**certificate_summary(ship.certificate),
                          "checked_at": f"{len(region.vertices)} theta vertices x "
                                        f"{len(region.rate_vertices())} theta-rate vertices"},
             "interior_spot_check": interior,
-            "design_gain_vertices": cert_summary(best.certificate),
+            "design_gain_vertices": certificate_summary(best.certificate),
         },
         "closed_loop": checks,
         "certificate_meaning": {
@@ -249,28 +231,12 @@ def run_whole_box(cfg: SynthesisConfig, n_interior: int | None = None, command: 
                          "(K, T) box for all rates within the bounds and every delay in the tau box "
                          "(numpy re-checked; random interior points re-checked too)"},
     }
-    provenance = {"software": _versions(), "command": command,
-                  "created_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-                  "config": cfg.raw, "elapsed_s": time.perf_counter() - t0,
-                  "n_solves": design_solver.n_solves + ship_solver.n_solves}
-    grid = _grid(cfg, setup, K_ship, certificate, design, verification, provenance)
-    ok = (certificate == "whole-box" and checks["continuous_stable"] and checks["sampled_stable"]
-          and checks["hinf_below_gamma"])
+    prov = provenance(cfg, command, time.perf_counter() - t0,
+                      n_solves=design_solver.n_solves + ship_solver.n_solves)
+    grid = build_gain_grid(cfg, gains, setup, certificate, design, verification, prov)
+    ok = certificate == "whole-box" and checks_pass(checks)
     grid.verification["status"] = "certified" if ok else "checks_failed"
     return WholeBoxRun(ok, grid, time.perf_counter() - t0)
-
-
-def _grid(cfg: SynthesisConfig, setup: Theorem2Setup, gain: np.ndarray, certificate: str,
-          design: dict[str, Any], verification: dict[str, Any],
-          provenance: dict[str, Any]) -> GainGrid:
-    gains = {rho: np.asarray(gain).reshape(1, 3) for _i, rho, _s in setup.points()}
-    return build_gain_grid(cfg, gains, setup, certificate, design, verification, provenance)
-
-
-def _versions() -> dict[str, str]:
-    from gain_synthesis.pipeline import _versions as v
-
-    return v()
 
 
 def analyze_whole_box(cfg: SynthesisConfig, grid: GainGrid,
@@ -285,16 +251,16 @@ def analyze_whole_box(cfg: SynthesisConfig, grid: GainGrid,
     setup = cfg.setup(Variant.RIGOROUS)
     region = theta_region(cfg.box, setup.rate_bounds, cfg.model.whole_box.theta_region)
     Ks = gain_from_physical(g[0].reshape(1, 3), setup.scaling, setup.constants)
-    solver = PolySolver(setup, region, fixed_gain_scaled=Ks)
+    solver = PolytopicSolver(setup, region, fixed_gain_scaled=Ks)
     tried = []
     for lam2, lam3 in lambdas:
         r = solver.solve(lam2, lam3)
-        tried.append([lam2, lam3, _f(r.gamma)])
+        tried.append([lam2, lam3, finite_or_str(r.gamma)])
         if math.isfinite(r.gamma):
             return {"method": "polytopic LMI (19) with Y = K U (Theorem 1, closed loop "
                               "substituted) at every theta vertex x rate vertex",
                     "lambda2_s": lam2, "lambda3": lam3, "path": r.path,
-                    "solver_status": r.status, "whole_box": cert_summary(r.certificate),
-                    "tried": tried}
+                    "solver_status": r.solver_status,
+                    "whole_box": certificate_summary(r.certificate), "tried": tried}
     return {"method": "polytopic LMI (19) with Y = K U", "whole_box": {"outcome": "not_certified"},
             "tried": tried}
