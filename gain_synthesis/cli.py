@@ -13,11 +13,17 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from gain_synthesis.config import DEFAULT_CONFIG_PATH, ConfigError, load_config
+from gain_synthesis.config import DEFAULT_CONFIG_PATH, load_config
+from lpv_controller_node.gain_grid import GainGridError as GainGridFileError
+from map_interfaces.errors import MapTestbedConfigError
+
+# Bad input of any kind: the testbed's one base class, plus the gain-grid file errors that
+# lpv_controller_node still raises with its own class.
+INPUT_ERRORS = (MapTestbedConfigError, GainGridFileError)
 
 
 def _synthesize(args: argparse.Namespace) -> int:
-    from gain_synthesis.pipeline import SynthesisStatus, run_synthesis
+    from gain_synthesis.gridded_design import SynthesisStatus, run_synthesis
     from lpv_controller_node.gain_grid import save_gain_grid
 
     try:
@@ -29,11 +35,11 @@ def _synthesize(args: argparse.Namespace) -> int:
                                         "verification.delays_s": [0.0, 35.0, 70.0]})
         if args.variant:
             cfg = cfg.with_overrides(variant=args.variant)
-    except ConfigError as exc:
+    except INPUT_ERRORS as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     if args.form == "polytopic":
-        from gain_synthesis.whole_box import run_whole_box
+        from gain_synthesis.polytopic_design import run_whole_box
 
         wb = run_whole_box(cfg, command=" ".join(sys.argv))
         digest = save_gain_grid(wb.grid, args.out)
@@ -58,7 +64,7 @@ def _analyze(args: argparse.Namespace) -> int:
 
     try:
         res = analyze_grid_file(args.gains, args.config, fine=not args.no_fine)
-    except (ConfigError, ValueError) as exc:
+    except INPUT_ERRORS as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     print(json.dumps(res, indent=1, default=str))
