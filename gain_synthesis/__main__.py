@@ -1,4 +1,4 @@
-"""``python -m gain_synthesis synthesize|analyze|synthesis-report``."""
+"""``python -m gain_synthesis synthesize|analyze``."""
 
 import sys
 

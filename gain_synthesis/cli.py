@@ -1,7 +1,8 @@
-"""CLI: ``synthesize``, ``analyze`` and ``synthesis-report`` subcommands.
+"""CLI: ``synthesize`` and ``analyze`` subcommands.
 
 The project CLI (``map-testbed``) calls :func:`add_subcommands`; ``python -m gain_synthesis`` works
-stand-alone.
+stand-alone. The report ``map-testbed synthesis-report`` simulates closed loops, so it lives with
+the studies (:mod:`scenarios.studies.synthesis_report`).
 """
 
 from __future__ import annotations
@@ -10,34 +11,24 @@ import argparse
 import json
 import math
 import sys
-from pathlib import Path
 from typing import Any
 
 from gain_synthesis.config import DEFAULT_CONFIG_PATH, load_config
-from lpv_controller_node.gain_grid import GainGridError as GainGridFileError
 from map_interfaces.errors import MapTestbedConfigError
-
-# Bad input of any kind: the testbed's one base class, plus the gain-grid file errors that
-# lpv_controller_node still raises with its own class.
-INPUT_ERRORS = (MapTestbedConfigError, GainGridFileError)
 
 
 def _synthesize(args: argparse.Namespace) -> int:
     from gain_synthesis.gridded_design import SynthesisStatus, run_synthesis
     from lpv_controller_node.gain_grid import save_gain_grid
 
-    try:
-        cfg = load_config(args.config)
-        if args.quick:
-            cfg = cfg.with_overrides(**{"grid_points.K": 3, "grid_points.T": 3,
-                                        "lambda_search.coarse_points": [4, 3],
-                                        "lambda_search.refine_iterations": 2,
-                                        "verification.delays_s": [0.0, 35.0, 70.0]})
-        if args.variant:
-            cfg = cfg.with_overrides(variant=args.variant)
-    except INPUT_ERRORS as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    cfg = load_config(args.config)
+    if args.quick:
+        cfg = cfg.with_overrides(**{"grid_points.K": 3, "grid_points.T": 3,
+                                    "lambda_search.coarse_points": [4, 3],
+                                    "lambda_search.refine_iterations": 2,
+                                    "verification.delays_s": [0.0, 35.0, 70.0]})
+    if args.variant:
+        cfg = cfg.with_overrides(variant=args.variant)
     if args.form == "polytopic":
         from gain_synthesis.polytopic_design import run_whole_box
 
@@ -62,27 +53,15 @@ def _synthesize(args: argparse.Namespace) -> int:
 def _analyze(args: argparse.Namespace) -> int:
     from gain_synthesis.analyze_cmd import analyze_grid_file
 
-    try:
-        res = analyze_grid_file(args.gains, args.config, fine=not args.no_fine)
-    except INPUT_ERRORS as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    res = analyze_grid_file(args.gains, args.config, fine=not args.no_fine)
     print(json.dumps(res, indent=1, default=str))
-    ok = res.get("design_points", {}).get("outcome") == "certified"
-    return 0 if ok and math.isfinite(float(res["design_points"]["gamma"])) else 1
-
-
-def _report(args: argparse.Namespace) -> int:
-    from gain_synthesis.report import write_report
-
-    path = write_report(Path(args.docs), args.gains, workers=args.workers,
-                        whole_box=args.whole_box, n_patients=args.patients)
-    print(f"wrote {path}")
-    return 0
+    cert = res.get("design_points") or res.get("whole_box") or {}  # gridded | polytopic file
+    ok = cert.get("outcome") == "certified"
+    return 0 if ok and math.isfinite(float(cert["gamma"])) else 1
 
 
 def add_subcommands(subparsers: Any) -> None:
-    """Add ``synthesize``, ``analyze`` and ``synthesis-report`` to an argparse subparsers object."""
+    """Add ``synthesize`` and ``analyze`` to an argparse subparsers object."""
     p = subparsers.add_parser("synthesize", help="Theorem 2 gain synthesis -> gain-grid file")
     p.add_argument("--config", default=str(DEFAULT_CONFIG_PATH), help="synthesis YAML config")
     p.add_argument("--out", required=True, help="output gain-grid JSON")
@@ -101,14 +80,6 @@ def add_subcommands(subparsers: Any) -> None:
                    help="synthesis config for bounds/weights (default: the file's own config)")
     a.add_argument("--no-fine", action="store_true", help="skip the fine-grid re-check")
     a.set_defaults(func=_analyze)
-    r = subparsers.add_parser("synthesis-report", help="regenerate docs/synthesis.md and figures")
-    r.add_argument("--docs", default="docs", help="docs directory")
-    r.add_argument("--gains", default=None, help="gain grid to report (default: shipped)")
-    r.add_argument("--workers", type=int, default=None)
-    r.add_argument("--whole-box", default="lpv_controller_node/data/whole_box_gain_grid.json",
-                   help="whole-box (polytopic) grid reported next to the default grid")
-    r.add_argument("--patients", type=int, default=50, help="cohort size of the rate table")
-    r.set_defaults(func=_report)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -116,4 +87,8 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
     add_subcommands(sub)
     args = parser.parse_args(argv)
-    return int(args.func(args))
+    try:
+        return int(args.func(args))
+    except MapTestbedConfigError as exc:
+        print(f"{parser.prog} {args.command}: error: {exc}", file=sys.stderr)
+        return 2

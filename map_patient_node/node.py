@@ -1,18 +1,12 @@
 """ROS 2 adapter of the virtual patient and its bedside devices: ``map_patient_node``.
 
-Thin over :mod:`map_patient_node.step` (the same functions the in-process loop calls), driven by
-events, never by a timer. Per step ``k``:
-
-1. on ``scenario/step`` stamped ``t_k``: :func:`~map_patient_node.step.observe`, then publish
-   ``map`` (FluidPressure, Pa), ``scheduling`` (the estimate) and ``patient/truth``;
-3. on ``infusion_rate`` stamped ``t_k`` (or ``scenario/command_timeout`` for ``t_k``: the runner
-   gave up waiting for the controller): the pump's policy (:mod:`map_patient_node.pump`: limits,
-   stale-command rejection, watchdog), :func:`~map_patient_node.step.deliver` to ``t_{k+1}``
-   and ``pump/status``.
-
-Who may command the pump: a command is applied only if its ``header.frame_id`` is the commander
-token the controller announced in its latched ``controller/info``, and each step the graph is
-checked for other publishers of ``infusion_rate`` in this namespace (docs/safety.md).
+Thin over :mod:`map_patient_node.step` (the functions the in-process loop calls), driven by
+events. Per step ``k``: on ``scenario/step`` for ``t_k``, ``observe`` and publish ``map`` (Pa),
+``scheduling`` and ``patient/truth``; on ``infusion_rate`` for ``t_k`` (or
+``scenario/command_timeout``), the pump's policy (:mod:`map_patient_node.pump`), ``deliver`` to
+``t_{k+1}`` and ``pump/status``. A command is applied only if its ``header.frame_id`` is the
+commander token the controller announced in ``controller/info``; each step the graph is checked
+for other publishers of ``infusion_rate`` in this namespace (docs/safety.md).
 """
 
 from __future__ import annotations
@@ -42,7 +36,7 @@ from map_interfaces.params import PATIENT_PARAMS, declare, declare_scenario, rej
 from map_interfaces.stamp_buffer import StampBuffer
 from map_interfaces.stamps import period_ns, s_to_stamp, stamp_to_s
 from map_interfaces.values import AlarmPriority
-from map_patient_node.pump import Pump, PumpPolicy
+from map_patient_node.pump import Pump, PumpPolicy, commander_label
 from map_patient_node.step import build_faults, build_patient, deliver, observe
 
 
@@ -185,10 +179,11 @@ class PatientNode(Node):
         meas = obs.measurement
         sent = w.decode_step(step).output_disturbance_mmhg
         if sent != meas.output_disturbance_mmhg:
-            self._fail(f"step {self.k}: the runner's output disturbance {sent!r} mmHg differs "
-                       f"from this patient's scenario ({meas.output_disturbance_mmhg!r} mmHg): "
-                       "nodes were started with different scenarios")
-            return
+            self.error = (f"step {self.k}: the runner's output disturbance {sent!r} mmHg differs "
+                          f"from this patient's scenario ({meas.output_disturbance_mmhg!r} mmHg): "
+                          "nodes were started with different scenarios")
+            self.get_logger().error(self.error)
+            return self._publish_info(w.LEVEL_ERROR, self.error)
         stamp = ns if self.faults is None else s_to_stamp(obs.stamp_s, self.h_s, self.h_ns)
         self.pub_map.publish(w.encode_map(MapSample(stamp, ns, obs.map_mmhg)))
         self.pub_sched.publish(w.encode_scheduling(ns, obs.rho_hat))
@@ -230,24 +225,15 @@ class PatientNode(Node):
 
     def _check_commanders(self, t_s: float) -> None:
         """Graph check: every publisher of the command topic must be our controller."""
-        ns_ = self.get_namespace()
-        present = False
-        for info in self.get_publishers_info_by_topic(self.resolve_topic_name(n.INFUSION_TOPIC)):
-            if info.node_name == n.CONTROLLER_NODE and info.node_namespace == ns_:
-                continue
-            present = True
+        infos = self.get_publishers_info_by_topic(self.resolve_topic_name(n.INFUSION_TOPIC))
+        others = [i for i in infos if (i.node_name, i.node_namespace)
+                  != (n.CONTROLLER_NODE, self.get_namespace())]
+        for info in others:
             gid = bytes(info.endpoint_gid).hex()
-            name = info.node_name if "UNKNOWN" not in info.node_name else "(name not yet known)"
-            who = f"{info.node_namespace.rstrip('/')}/{name} (gid {gid[:16]})".replace(
-                "_NODE_NAMESPACE_UNKNOWN_", "")
+            who = commander_label(info.node_namespace, info.node_name, gid)
             if self.pump.intruder(t_s, who, key=gid):
                 self.get_logger().error(f"intruder on '{n.INFUSION_TOPIC}': {who}")
-        self.pump.intruder_present = present
-
-    def _fail(self, message: str) -> None:
-        self.error = message
-        self.get_logger().error(message)
-        self._publish_info(w.LEVEL_ERROR, message)
+        self.pump.intruder_present = bool(others)
 
     def _on_runner_info(self, msg: DiagnosticArray) -> None:
         state = w.decode_runner_info(msg).state

@@ -1,8 +1,9 @@
 """``map-testbed``: the user command line.
 
-Subcommands: ``simulate`` and ``report`` (in-process), plus those other packages register:
-``synthesize``, ``analyze``, ``synthesis-report`` (gain_synthesis) and ``run``, ``topics``, ``echo``,
-``demo`` (ROS 2, multi-process).
+Subcommands: ``simulate`` and ``report`` (in-process), plus those the other floors register:
+``synthesize``, ``analyze`` (:mod:`gain_synthesis.cli`); ``run``, ``topics``, ``echo``, ``demo``
+(:mod:`scenarios.ros.commands`, multi-process); ``cohort``, ``reproduce``, ``faults``,
+``synthesis-report`` (:mod:`scenarios.studies.commands`).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from map_interfaces.errors import MapTestbedConfigError
 from map_interfaces.scenario import load_scenario
 
 # Modules that add subcommands through ``add_subcommands(subparsers)``.
-_PLUGINS = ("gain_synthesis.cli", "scenarios.ros.commands", "scenarios.studies.cohort_cli")
+_PLUGINS = ("gain_synthesis.cli", "scenarios.ros.commands", "scenarios.studies.commands")
 
 
 def simulate_to_folder(scenario_path: str, controller_kind: str, out_dir: Path, *,
@@ -79,21 +80,6 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_faults(args: argparse.Namespace) -> int:
-    from scenarios.studies.fault_table import run_fault_table
-
-    outcomes = run_fault_table(args.out, ros=args.ros,
-                               progress=lambda what: print(f"... {what}", file=sys.stderr,
-                                                           flush=True))
-    for o in outcomes:
-        print(f"{'PASS' if o.passed else 'FAIL'}  {o.scenario:<26} {o.controller:<4} "
-              f"{o.path:<10} "
-              f"detect {o.time_to_detect_s:6.1f} s  fallback {o.time_to_fallback_s:6.1f} s  "
-              f"MAP {o.map_true_min_mmhg:5.1f}-{o.map_true_max_mmhg:5.1f} mmHg")
-    print(f"{Path(args.out) / 'fault_table.md'}")
-    return 0 if all(o.passed for o in outcomes) else 1
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="map-testbed",
@@ -122,16 +108,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--title", help="figure title")
     p.set_defaults(func=_cmd_report)
 
-    p = sub.add_parser("faults", help="run every fault scenario and write the fault table",
-                       description="Run scenarios/faults/*.yaml with each of their controllers "
-                                   "(in-process; process-level faults across three ROS 2 "
-                                   "processes), judge each against its expect block, and write "
-                                   "OUT/fault_table.md and OUT/fault_table.json.")
-    p.add_argument("--out", default="fault_results", help="output folder (default: fault_results)")
-    p.add_argument("--ros", action="store_true",
-                   help="run every fault scenario across three ROS 2 processes (process-level "
-                        "faults always run that way)")
-    p.set_defaults(func=_cmd_faults)
 
     for name in _PLUGINS:
         try:

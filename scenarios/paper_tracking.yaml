@@ -9,7 +9,7 @@ duration_s: 3600
 control_period_s: 1.0
 seed: 1
 patient:
-  kind: fixed          # Table I midpoints (scenarios.schema.CoefficientsSpec defaults)
+  kind: fixed          # Table I midpoints (map_interfaces.scenario.CoefficientsSpec defaults)
 reference:
   - {t_s: 0, map_mmhg: 70}
   - {t_s: 120, map_mmhg: 80}

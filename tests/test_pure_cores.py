@@ -1,33 +1,16 @@
-"""The pure cores import with rclpy absent (DESIGN.md section 2)."""
+"""The pure floors import with rclpy absent (DESIGN.md section 2): the contract without its ROS
+side, the cores, the in-process engine, the studies and the user CLI."""
 
 from __future__ import annotations
 
 import subprocess
 import sys
 
-CORE_MODULES = [
-    "map_patient_node.patient",
-    "lpv_controller_node.gain_grid",
-    "lpv_controller_node.control",
-    "map_interfaces.scenario",
-    "scenarios.engine.closed_loop",
-    "scenarios.engine.metrics",
-    "scenarios.engine.results",
-    "scenarios.engine.plots",
-    "scenarios.engine.report",
-    "map_patient_node.faults",
-    "scenarios.studies.fault_table",
-    "map_interfaces.units",
-    "map_patient_node.pump",
-    "scenarios.studies.cohort",
-    "scenarios.studies.cohort_summary",
-    "scenarios.studies.cohort_cli",
-    "scenarios.studies.reproduction",
-    "gain_synthesis.cli",
-    "gain_synthesis.gridded_design",
-    "gain_synthesis.polytopic_design",
-    "gain_synthesis",
-]
+from tests.test_layers import floor, known_modules
+
+PURE_FLOORS = ("contract", "core", "engine", "studies", "cli")
+CORE_MODULES = sorted(m for m in known_modules() if floor(m) in PURE_FLOORS
+                      and not m.endswith("__main__"))
 
 BLOCKER = """
 import sys, importlib.abc
@@ -44,6 +27,12 @@ bad = [m for m in sys.modules if m == "rclpy" or m.startswith("rclpy.")]
 assert not bad, bad
 print("ok")
 """
+
+
+def test_pure_modules_are_found() -> None:
+    assert "map_patient_node.patient" in CORE_MODULES and "scenarios.engine.closed_loop" in \
+        CORE_MODULES and "map_interfaces.wire" not in CORE_MODULES
+    assert len(CORE_MODULES) > 40
 
 
 def test_core_modules_import_without_rclpy() -> None:

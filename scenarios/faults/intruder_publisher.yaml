@@ -1,7 +1,7 @@
 # Fault (process level): a fourth participant publishes 120 ml/h on the pump's command topic
 # from 300 s to 600 s. Three-process run only (map-testbed run / faults). Discovery of the new
 # participant takes wall time, so `map-testbed faults` paces this run at 50x real time
-# (scenarios.fault_table.INTRUDER_REAL_TIME_FACTOR) to make "time to detect" meaningful.
+# (scenarios.studies.fault_table.INTRUDER_REAL_TIME_FACTOR) to make "time to detect" meaningful.
 name: fault_intruder_publisher
 description: Intruder publishing 120 ml/h on infusion_rate from 300 s to 600 s.
 seed: 19

@@ -13,6 +13,8 @@ import dataclasses
 import json
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from lpv_controller_node.control import ControlOutput
@@ -24,6 +26,7 @@ from map_interfaces.stamps import stamp_to_s
 from map_interfaces.values import NO_COMMAND, ControllerMode
 from map_patient_node.patient import Measurement
 from scenarios.engine.closed_loop import StepRecord, make_record
+from scenarios.engine.results import ResultWriter
 
 #: (topic, owner) of every answer a step waits for.
 ANSWERS = (
@@ -55,6 +58,20 @@ RUNNER_SETTINGS: tuple[tuple[str, object, str, float | None, float | None], ...]
      "on without one (the pump's watchdog decides); 0 = a silent controller fails the run [s].",
      0.0, 3600.0),
 )
+
+
+@dataclass(frozen=True)
+class RunnerSettings:
+    """The runner's own parameters (:data:`RUNNER_SETTINGS`), as declared."""
+
+    out_dir: str
+    control_law: str
+    real_time_factor: float
+    watchdog_timeout_s: float
+    ready_timeout_s: float
+    record: bool
+    plots: bool
+    command_grace_s: float
 
 
 class RunFailed(RuntimeError):
@@ -141,12 +158,34 @@ def effective_scenario(runner: Scenario, patient: PatientInfo, controller: Contr
         raise RunFailed(str(exc)) from None
 
 
+def open_result_writer(settings: RunnerSettings, scenario: Scenario, kind: str,
+                       namespace: str) -> ResultWriter:
+    """The run's result folder (``results/<scenario>_<kind>_ros`` unless ``out_dir`` is set)."""
+    out = Path(settings.out_dir or f"results/{scenario.name}_{kind}_ros")
+    return ResultWriter(out, scenario, kind, path_kind="ros2-three-process", extra={
+        "ros": {"namespace": namespace,
+                "recording": "recording.mcap" if settings.record else None,
+                "real_time_factor": settings.real_time_factor}})
+
+
+def controller_silent(missing: list[tuple[str, str]]) -> bool:
+    """Only the controller's answers are missing (the patient answered the step)."""
+    return any(t in CONTROL_TOPICS for t, _ in missing) and not any(
+        t in MEASURE_TOPICS for t, _ in missing)
+
+
+def final_state(complete: bool, reason: str) -> str:
+    """``runner/info`` state at the end: complete, failed (watchdog, error) or incomplete."""
+    if complete:
+        return "complete"
+    return "failed" if "watchdog" in reason or "error" in reason else "incomplete"
+
+
 def diagnose(k: int, period_s: float, watchdog_s: float, missing: list[tuple[str, str]],
              publishers: Callable[[str], int]) -> str:
     """The watchdog's message: which node did not answer step ``k`` and whether it is gone."""
     waits = False
-    if any(t in CONTROL_TOPICS for t, _ in missing) and not any(
-            t in MEASURE_TOPICS for t, _ in missing):
+    if controller_silent(missing):
         # the pump's report follows the command: the controller is the one that is silent
         waits = any(t == n.PUMP_STATUS_TOPIC for t, _ in missing)
         missing = [(t, o) for t, o in missing if t != n.PUMP_STATUS_TOPIC]

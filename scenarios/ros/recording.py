@@ -146,8 +146,8 @@ class RunRecording:
     """The runner's recording: raw CDR messages per topic, kept in memory until :meth:`open`.
 
     Messages that arrive before the result folder exists (readiness, latched infos) are kept and
-    written first; channels are registered on first use with the topic's type and publisher QoS
-    (:data:`map_interfaces.wire.TOPICS`), under the fully qualified topic name.
+    written first (:meth:`start`); channels are registered on first use with the topic's type and
+    publisher QoS (:data:`map_interfaces.wire.TOPICS`), under the fully qualified topic name.
     """
 
     def __init__(self, qualify: Any) -> None:
@@ -156,9 +156,12 @@ class RunRecording:
         self._channels: dict[str, int] = {}
         self._pending: list[tuple[str, int, bytes]] = []
 
-    def open(self, path: str | Path) -> None:
-        self._recorder = McapRecorder(path)
+    def start(self, path: str | Path | None) -> None:
+        """Open ``path`` and write what was kept first; None: recording is off, forget it."""
         pending, self._pending = self._pending, []
+        if path is None:
+            return
+        self._recorder = McapRecorder(path)
         for topic, ns, data in pending:
             self.write(topic, ns, data)
 
@@ -174,10 +177,6 @@ class RunRecording:
             cid = self._channels[topic] = self._recorder.channel(self._qualify(topic), msg_type,
                                                                  qos)
         self._recorder.write(cid, ns, data)
-
-    def discard_pending(self) -> None:
-        """Recording is off: forget what was kept."""
-        self._pending.clear()
 
     def close(self) -> None:
         if self._recorder is not None:

@@ -1,23 +1,18 @@
 """ROS 2 scenario runner: ``scenario_runner_node`` - the lockstep master and recorder.
 
-The runner is the only ``/clock`` publisher. Per step ``k`` (``t_k = k h``) it publishes
-``/clock`` and ``scenario/step``, spins (never sleeping blindly) until it holds every answer of
-the step (:mod:`scenarios.ros.lockstep`), writes the row the in-process loop would write to the
-result folder and every message, as the CDR bytes that travelled, to ``recording.mcap``.
-
-A wall-clock watchdog (``watchdog_timeout_s``) names the node that failed to answer instead of
-hanging. With ``command_grace_s`` > 0 (process-level fault scenarios) a silent controller does not
-stop the run: after the grace the runner publishes ``scenario/command_timeout``, the pump applies
-its own policy in sim time and the row is written with mode ``no_command``.
-``real_time_factor`` > 0 paces the steps (hardware in the loop). Ctrl-C (SIGINT) or SIGTERM
-flushes the recording and marks the folder incomplete.
+The only ``/clock`` publisher. Per step ``k`` it publishes ``/clock`` and ``scenario/step``, spins
+until it holds every answer of the step (:mod:`scenarios.ros.lockstep`), writes the row the
+in-process loop would write and records every message, as the CDR bytes that travelled, in
+``recording.mcap``. A wall-clock watchdog (``watchdog_timeout_s``) names a node that does not
+answer; with ``command_grace_s`` > 0 a silent controller does not stop the run (the runner
+publishes ``scenario/command_timeout`` and the pump decides). ``real_time_factor`` > 0 paces the
+steps. SIGINT or SIGTERM flushes the recording and marks the folder incomplete.
 """
 
 from __future__ import annotations
 
 import sys
 import time
-from pathlib import Path
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -30,19 +25,21 @@ from sensor_msgs.msg import JointState
 from map_interfaces import names as n
 from map_interfaces import wire as w
 from map_interfaces.messages import STATE_WAITING, RunnerInfo, StepCommand
-from map_interfaces.node_runtime import run_node, writer_matched
+from map_interfaces.node_runtime import missing_writers, run_node
 from map_interfaces.params import RUNNER_PARAMS, declare, declare_scenario
 from map_interfaces.scenario import Scenario
 from map_interfaces.stamps import period_ns
 from scenarios.ros.lockstep import (
     ANSWERS,
-    CONTROL_TOPICS,
-    MEASURE_TOPICS,
     RUNNER_SETTINGS,
     Answers,
     RunFailed,
+    RunnerSettings,
+    controller_silent,
     diagnose,
     effective_scenario,
+    final_state,
+    open_result_writer,
 )
 from scenarios.ros.recording import RunRecording
 
@@ -65,13 +62,8 @@ class RunnerNode(Node):
         self._ros_clock._set_ros_time_is_active(True)  # type: ignore[attr-defined]
         self._ros_clock.set_ros_time_override(RosTime(nanoseconds=0))  # type: ignore[attr-defined]
         self.scenario = declare_scenario(self, RUNNER_PARAMS)
-        values = {name: declare(self, name, default, text, lo=lo, hi=hi)
-                  for name, default, text, lo, hi in RUNNER_SETTINGS}
-        self.out_dir, self.expected_kind = str(values["out_dir"]), str(values["control_law"])
-        self.rtf, self.watchdog_s = float(values["real_time_factor"]), float(values["watchdog_timeout_s"])
-        self.ready_timeout_s = float(values["ready_timeout_s"])
-        self.record, self.plots = bool(values["record"]), bool(values["plots"])
-        self.command_grace_s = float(values["command_grace_s"])
+        self.settings = RunnerSettings(**{name: declare(self, name, default, text, lo=lo, hi=hi)
+                                          for name, default, text, lo, hi in RUNNER_SETTINGS})
         self.n_command_timeouts = 0
         self.h_ns = period_ns(self.scenario.control_period_s)
         self.answers = Answers(self.scenario, self.h_ns)
@@ -88,10 +80,8 @@ class RunnerNode(Node):
         raw = self.create_subscription
         self.subs = [raw(w.TOPICS[t][0], t, self._answer_cb(t), w.RECORDER_QOS, raw=True)
                      for t, _ in ANSWERS]
-        self.info_subs = [raw(DiagnosticArray, t, self._info_cb(t), w.RECORDER_INFO_QOS, raw=True)
-                          for t in _INFOS]
-        self.event_subs = [raw(w.TOPICS[t][0], t, self._event_cb(t), w.TOPICS[t][1], raw=True)
-                           for t in _EVENTS]
+        others = [(t, w.RECORDER_INFO_QOS) for t in _INFOS] + [(t, w.TOPICS[t][1]) for t in _EVENTS]
+        self.other_subs = [raw(w.TOPICS[t][0], t, self._other_cb(t), q, raw=True) for t, q in others]
         self._publish_info(w.LEVEL_WARN, RunnerInfo(STATE_WAITING, self.scenario.name))
 
     # --- callbacks (raw CDR: recorded as received, decoded once) -------------------------
@@ -111,23 +101,17 @@ class RunnerNode(Node):
         info = self.infos.get(n.CONTROLLER_NODE)
         return info.commander_token if info is not None else ""
 
-    def _event_cb(self, topic: str) -> Any:
+    def _other_cb(self, topic: str) -> Any:
+        """Latched infos (decoded: readiness, token, scenario) and events: recorded."""
         msg_type = w.TOPICS[topic][0]
 
         def cb(data: bytes) -> None:
             msg = deserialize_message(data, msg_type)
-            ns = w.header_ns(msg) if hasattr(msg, "header") else self.answers.now_ns
+            if topic in _INFOS:
+                owner, decode = _INFOS[topic]
+                self.infos[owner], self.info_levels[owner] = decode(msg), w.diagnostic_level(msg)
+            ns = w.header_ns(msg) if topic in _EVENTS and hasattr(msg, "header") else self.answers.now_ns
             self.recording.write(topic, ns, data)
-        return cb
-
-    def _info_cb(self, topic: str) -> Any:
-        owner, decode = _INFOS[topic]
-
-        def cb(data: bytes) -> None:
-            msg = deserialize_message(data, DiagnosticArray)
-            self.infos[owner] = decode(msg)
-            self.info_levels[owner] = w.diagnostic_level(msg)
-            self.recording.write(topic, self.answers.now_ns, data)
         return cb
 
     def _publish(self, pub: Any, topic: str, msg: Any, ns: int) -> None:
@@ -144,53 +128,37 @@ class RunnerNode(Node):
         missing = [f"{o} ({self.infos[o].state if o in self.infos else 'not seen'})"
                    for o in (n.PATIENT_NODE, n.CONTROLLER_NODE)
                    if o not in self.infos or self.infos[o].state != "ready"]
-        if not writer_matched(self, self.pub_step, n.STEP_TOPIC, (n.PATIENT_NODE, n.CONTROLLER_NODE)):
-            missing.append(f"'{n.STEP_TOPIC}' readers (patient, controller)")
-        if not writer_matched(self, self.pub_timeout, n.COMMAND_TIMEOUT_TOPIC, (n.PATIENT_NODE,)):
-            missing.append(f"'{n.COMMAND_TIMEOUT_TOPIC}' reader (patient)")
-        if any(f.process_level for f in self.scenario.faults) and not writer_matched(
-                self, self.pub_clock, n.CLOCK_TOPIC, (n.FAULT_AGENT_NODE,)):
-            missing.append(f"{n.FAULT_AGENT_NODE} (process-level faults) on '/clock'")
+        agent = any(f.process_level for f in self.scenario.faults)  # the fault agent follows /clock
+        missing += missing_writers(
+            [(self, self.pub_step, n.STEP_TOPIC, (n.PATIENT_NODE, n.CONTROLLER_NODE)),
+             (self, self.pub_timeout, n.COMMAND_TIMEOUT_TOPIC, (n.PATIENT_NODE,))]
+            + [(self, self.pub_clock, n.CLOCK_TOPIC, (n.FAULT_AGENT_NODE,))] * agent)
         missing += [f"'{topic}' writer ({owner})"
                     for sub, (topic, owner) in zip(self.subs, ANSWERS, strict=True)
                     if sub.get_publisher_count() < 1]
         return missing
 
     def _wait_ready(self, executor: Any) -> None:
-        deadline = time.monotonic() + self.ready_timeout_s
+        timeout_s = self.settings.ready_timeout_s
+        deadline = time.monotonic() + timeout_s
         while missing := self._missing_ready():
             executor.spin_once(timeout_sec=0.05)
             self._check_node_errors()
             if time.monotonic() > deadline:
-                raise RunFailed(f"nodes not ready after {self.ready_timeout_s:g} s: waiting for "
-                                + "; ".join(missing))
+                raise RunFailed(f"nodes not ready after {timeout_s:g} s: waiting for " + "; ".join(missing))
 
     def _check_node_errors(self) -> None:
         for owner, level in self.info_levels.items():
             if level >= w.LEVEL_ERROR:
                 raise RunFailed(f"{owner} reported an error: {self.infos[owner].state}")
 
-    def _open_outputs(self, scenario: Scenario, kind: str) -> Path:
-        from scenarios.engine.results import ResultWriter
-
-        out = Path(self.out_dir or f"results/{scenario.name}_{kind}_ros")
-        self.writer = ResultWriter(out, scenario, kind, path_kind="ros2-three-process", extra={
-            "ros": {"namespace": self.get_namespace(),
-                    "recording": "recording.mcap" if self.record else None,
-                    "real_time_factor": self.rtf}})
-        if self.record:
-            self.recording.open(out / "recording.mcap")
-        else:
-            self.recording.discard_pending()
-        return out
-
     def _run_steps(self, executor: Any, scenario: Scenario) -> None:
-        h = scenario.control_period_s
+        h, cfg = scenario.control_period_s, self.settings
         wall0 = time.monotonic()
         for k in range(scenario.n_steps):
             ns, t_s = k * self.h_ns, k * h
-            if self.rtf > 0.0:
-                target = wall0 + t_s / self.rtf
+            if cfg.real_time_factor > 0.0:
+                target = wall0 + t_s / cfg.real_time_factor
                 while (left := target - time.monotonic()) > 0:
                     executor.spin_once(timeout_sec=min(left, 0.1))
             self.answers.now_ns = ns
@@ -200,24 +168,23 @@ class RunnerNode(Node):
             self._publish(self.pub_step, n.STEP_TOPIC, w.encode_step(
                 ns, StepCommand(reference, scenario.disturbance_at(t_s), k)), ns)
             started = time.monotonic()
-            deadline, timed_out = started + self.watchdog_s, False
+            deadline, timed_out = started + cfg.watchdog_timeout_s, False
             while missing := self.answers.missing(ns, timed_out):
-                executor.spin_once(timeout_sec=0.01 if self.command_grace_s else 0.05)
+                executor.spin_once(timeout_sec=0.01 if cfg.command_grace_s else 0.05)
                 now = time.monotonic()
-                if (self.command_grace_s > 0 and not timed_out and now - started > self.command_grace_s
-                        and any(t in CONTROL_TOPICS for t, _ in missing)
-                        and not any(t in MEASURE_TOPICS for t, _ in missing)):
+                if (cfg.command_grace_s > 0 and not timed_out and now - started > cfg.command_grace_s
+                        and controller_silent(missing)):
                     # the controller is silent: sim time goes on, the pump's watchdog decides
                     timed_out = True
                     self.n_command_timeouts += 1
                     self._publish(self.pub_timeout, n.COMMAND_TIMEOUT_TOPIC,
                                   w.encode_command_timeout(ns, k), ns)
-                    deadline = now + self.watchdog_s
+                    deadline = now + cfg.watchdog_timeout_s
                     continue
                 if now > deadline:
                     self._check_node_errors()
-                    raise RunFailed(diagnose(k, h, self.watchdog_s, missing,
-                                             lambda t: self.count_publishers(self.resolve_topic_name(t))))
+                    raise RunFailed(diagnose(k, h, cfg.watchdog_timeout_s, missing, lambda t:
+                                             self.count_publishers(self.resolve_topic_name(t))))
             self.writer.add(self.answers.record(ns, reference, timed_out))
             self.answers.done(ns)
             if k % 500 == 0:
@@ -231,8 +198,10 @@ class RunnerNode(Node):
                      f"(namespace {self.get_namespace()})")
             self._wait_ready(executor)
             scenario, kind = effective_scenario(self.scenario, self.infos[n.PATIENT_NODE],
-                                                self.infos[n.CONTROLLER_NODE], self.expected_kind)
-            out = self._open_outputs(scenario, kind)
+                                                self.infos[n.CONTROLLER_NODE], self.settings.control_law)
+            self.writer = open_result_writer(self.settings, scenario, kind, self.get_namespace())
+            out = self.writer.out_dir
+            self.recording.start(out / "recording.mcap" if self.settings.record else None)
             log.info(f"running {scenario.name} / {kind}: {scenario.n_steps} steps -> {out}")
             wall0 = time.monotonic()
             self._run_steps(executor, scenario)
@@ -254,8 +223,7 @@ class RunnerNode(Node):
 
     def finish(self, executor: Any, complete: bool, reason: str) -> None:
         """Flush the recording, finalize the folder, tell the nodes, give them time to leave."""
-        state = "complete" if complete else ("failed" if "watchdog" in reason or "error" in reason
-                                             else "incomplete")
+        state = final_state(complete, reason)
         rows = self.writer.rows if self.writer is not None else 0
         try:
             self._publish_info(w.LEVEL_OK if complete else w.LEVEL_ERROR,
@@ -264,7 +232,7 @@ class RunnerNode(Node):
             pass
         self.recording.close()
         if self.writer is not None:
-            self.writer.finalize(complete, reason, plots=self.plots)
+            self.writer.finalize(complete, reason, plots=self.settings.plots)
         if executor is not None and complete:
             deadline = time.monotonic() + 3.0
             while self.pub_info.get_subscription_count() > 0 and time.monotonic() < deadline:

@@ -24,8 +24,8 @@ from scenarios.studies.cohort import (
     run_cohort,
     task_path,
 )
-from scenarios.studies.cohort_cli import add_subcommands
 from scenarios.studies.cohort_summary import paired_comparison, wilson_interval
+from scenarios.studies.commands import add_subcommands
 from scenarios.studies.envelope import design_envelope, exposure_flags
 
 SHORT = 240.0  # [s] run length in these tests: enough for a reference step at 120 s

@@ -80,7 +80,7 @@ def test_reproduce_writes_the_document_and_its_figures(tmp_path: Path, test_grid
 def test_reproduce_cli_with_a_cohort(tmp_path: Path, test_grid_path: Path) -> None:
     import argparse
 
-    from scenarios.studies.cohort_cli import add_subcommands
+    from scenarios.studies.commands import add_subcommands
 
     parser = argparse.ArgumentParser(prog="map-testbed")
     add_subcommands(parser.add_subparsers(dest="command", required=True))

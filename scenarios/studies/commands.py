@@ -1,4 +1,5 @@
-"""``map-testbed cohort`` and ``map-testbed reproduce`` (plugin: ``add_subcommands(subparsers)``).
+"""The studies' commands: ``cohort``, ``reproduce``, ``faults``, ``synthesis-report`` (plugin of
+``map-testbed``: ``add_subcommands(subparsers)``).
 
 ``cohort``: N Table-I patients x scenarios x controllers on Dask (LocalCluster or ``--scheduler``),
 resumable, writing per-patient tables (CSV, Parquet), distribution plots and a summary (MD, JSON).
@@ -94,6 +95,30 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_faults(args: argparse.Namespace) -> int:
+    from scenarios.studies.fault_table import run_fault_table
+
+    outcomes = run_fault_table(args.out, ros=args.ros,
+                               progress=lambda what: print(f"... {what}", file=sys.stderr,
+                                                           flush=True))
+    for o in outcomes:
+        print(f"{'PASS' if o.passed else 'FAIL'}  {o.scenario:<26} {o.controller:<4} "
+              f"{o.path:<10} "
+              f"detect {o.time_to_detect_s:6.1f} s  fallback {o.time_to_fallback_s:6.1f} s  "
+              f"MAP {o.map_true_min_mmhg:5.1f}-{o.map_true_max_mmhg:5.1f} mmHg")
+    print(f"{Path(args.out) / 'fault_table.md'}")
+    return 0 if all(o.passed for o in outcomes) else 1
+
+
+def cmd_synthesis_report(args: argparse.Namespace) -> int:
+    from scenarios.studies.synthesis_report import write_report
+
+    path = write_report(Path(args.docs), args.gains, workers=args.workers,
+                        whole_box=args.whole_box, n_patients=args.patients)
+    print(f"wrote {path}")
+    return 0
+
+
 def add_subcommands(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     """Register ``cohort`` and ``reproduce`` on the ``map-testbed`` parser."""
     p = subparsers.add_parser(
@@ -135,3 +160,26 @@ def add_subcommands(subparsers: argparse._SubParsersAction) -> None:  # type: ig
     p.add_argument("--duration-s", type=_positive_float, help="shorten every run [s] (tests only)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_reproduce)
+
+    p = subparsers.add_parser("faults", help="run every fault scenario and write the fault table",
+                       description="Run scenarios/faults/*.yaml with each of their controllers "
+                                   "(in-process; process-level faults across three ROS 2 "
+                                   "processes), judge each against its expect block, and write "
+                                   "OUT/fault_table.md and OUT/fault_table.json.")
+    p.add_argument("--out", default="fault_results", help="output folder (default: fault_results)")
+    p.add_argument("--ros", action="store_true",
+                   help="run every fault scenario across three ROS 2 processes (process-level "
+                        "faults always run that way)")
+    p.set_defaults(func=cmd_faults)
+
+    r = subparsers.add_parser("synthesis-report", help="regenerate docs/synthesis.md and figures",
+                              description="Write DOCS/synthesis.md and its figures from the gain-grid "
+                                          "files' recorded results, a closed-loop comparison and the "
+                                          "cohort's parameter rates against the design bounds.")
+    r.add_argument("--docs", default="docs", help="docs directory")
+    r.add_argument("--gains", default=None, help="gain grid to report (default: shipped)")
+    r.add_argument("--workers", type=int, default=None)
+    r.add_argument("--whole-box", default="lpv_controller_node/data/whole_box_gain_grid.json",
+                   help="whole-box (polytopic) grid reported next to the default grid")
+    r.add_argument("--patients", type=int, default=50, help="cohort size of the rate table")
+    r.set_defaults(func=cmd_synthesis_report)

@@ -1,0 +1,119 @@
+"""The arrows between floors run one way (docs/architecture.md, "Who imports whom").
+
+Floors, bottom to top: the contract (``map_interfaces``; its ROS side ``wire``, ``node_runtime``,
+``params``), the pure cores (``map_patient_node``, ``lpv_controller_node``, ``gain_synthesis``,
+without their ``node`` modules), the nodes, the in-process engine (``scenarios.engine``), the ROS
+orchestration (``scenarios.ros``), the studies (``scenarios.studies``) and the user CLI
+(``scenarios.cli``). A module may import its own floor and the floors below it, with two more
+rules: the two node packages never import each other, and the contract imports nothing of the
+project but itself. Every import is read from the source (also those inside functions).
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("map_interfaces", "map_patient_node", "lpv_controller_node", "gain_synthesis",
+            "scenarios")
+CONTRACT_ROS = {"map_interfaces.wire", "map_interfaces.node_runtime", "map_interfaces.params"}
+FLOORS = ("contract", "contract-ros", "core", "node", "engine", "ros", "studies", "cli")
+
+
+def floor(module: str) -> str:
+    pkg = module.split(".")[0]
+    if pkg == "map_interfaces":
+        return "contract-ros" if module in CONTRACT_ROS else "contract"
+    if pkg in ("map_patient_node", "lpv_controller_node"):
+        return "node" if module == f"{pkg}.node" else "core"
+    if pkg == "gain_synthesis":
+        return "core"
+    for sub in ("engine", "ros", "studies"):
+        if module.startswith(f"scenarios.{sub}"):
+            return sub
+    return "cli"
+
+
+def violation(src: str, dst: str) -> str | None:
+    """Why ``src`` may not import ``dst`` (None if it may)."""
+    s_pkg, d_pkg = src.split(".")[0], dst.split(".")[0]
+    if FLOORS.index(floor(dst)) > FLOORS.index(floor(src)):
+        return f"{floor(src)} module imports the {floor(dst)} floor above it"
+    if floor(src) == "contract" and floor(dst) != "contract":
+        return "the rclpy-free contract imports something else"
+    nodes = {"map_patient_node", "lpv_controller_node"}
+    if s_pkg in nodes and d_pkg in nodes and s_pkg != d_pkg:
+        return "one node package imports the other"
+    if s_pkg == "gain_synthesis" and d_pkg == "lpv_controller_node" \
+            and dst != "lpv_controller_node.gain_grid":
+        return "gain_synthesis may use only the gain-grid file format of the controller"
+    if s_pkg in nodes and d_pkg == "gain_synthesis":
+        return "a node package imports the synthesis"
+    if floor(src) == "node" and floor(dst) == "node":
+        return "a node imports another node"
+    return None
+
+
+def project_imports(path: Path) -> list[tuple[int, str]]:
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out += [(node.lineno, a.name) for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            out += [(node.lineno, node.module)]
+            out += [(node.lineno, f"{node.module}.{a.name}") for a in node.names]
+    return [(line, m) for line, m in out if m.split(".")[0] in PACKAGES]
+
+
+def module_name(path: Path) -> str:
+    rel = path.relative_to(ROOT).with_suffix("")
+    parts = rel.parts[:-1] if rel.name == "__init__" else rel.parts
+    return ".".join(parts)
+
+
+def known_modules() -> set[str]:
+    return {module_name(p) for pkg in PACKAGES for p in (ROOT / pkg).rglob("*.py")}
+
+
+def broken_arrows() -> list[str]:
+    modules = known_modules()
+    bad = []
+    for pkg in PACKAGES:
+        for path in sorted((ROOT / pkg).rglob("*.py")):
+            src = module_name(path)
+            for line, name in project_imports(path):
+                dst = name if name in modules else name.rsplit(".", 1)[0]
+                if dst not in modules or dst == src:
+                    continue
+                why = violation(src, dst)
+                if why:
+                    bad.append(f"{path.relative_to(ROOT)}:{line}: {src} -> {dst}: {why}")
+    return bad
+
+
+def test_imports_run_one_way() -> None:
+    assert broken_arrows() == []
+
+
+@pytest.mark.parametrize(("src", "dst"), [
+    ("scenarios.engine.closed_loop", "scenarios.ros.harness"),
+    ("map_patient_node.patient", "map_patient_node.node"),
+    ("lpv_controller_node.control", "map_patient_node.patient"),
+    ("map_interfaces.scenario", "map_patient_node.patient"),
+    ("map_interfaces.values", "map_interfaces.wire"),
+    ("gain_synthesis.gridded_design", "scenarios.engine.closed_loop"),
+    ("lpv_controller_node.node", "map_patient_node.step"),
+    ("scenarios.ros.runner_node", "scenarios.studies.cohort"),
+])
+def test_the_rule_refuses_a_reversed_arrow(src: str, dst: str) -> None:
+    assert violation(src, dst) is not None
+
+
+def test_every_module_has_a_floor() -> None:
+    assert {floor(m) for m in known_modules()} <= set(FLOORS)
+    assert floor("scenarios.engine.closed_loop") == "engine"
+    assert floor("map_interfaces.wire") == "contract-ros"
