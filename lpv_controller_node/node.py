@@ -35,7 +35,6 @@ from map_interfaces import names as n
 from map_interfaces import wire as w
 from map_interfaces.errors import NodeConfigError
 from map_interfaces.messages import (
-    FINAL_STATES,
     STATE_READY,
     STATE_WAITING_FOR_PEERS,
     AlarmEvent,
@@ -45,7 +44,7 @@ from map_interfaces.messages import (
     ModeEvent,
     OperatorRequest,
 )
-from map_interfaces.node_runtime import missing_writers, run_node
+from map_interfaces.node_runtime import missing_writers, run_node, runner_left
 from map_interfaces.params import CONTROLLER_PARAMS, declare, declare_scenario, reject_changes
 from map_interfaces.stamp_buffer import StampBuffer
 from map_interfaces.stamps import period_ns, stamp_to_s
@@ -103,8 +102,7 @@ class ControllerNode(Node):
         self.sub_operator = sub(KeyValue, n.OPERATOR_TOPIC,
                                 lambda m: self.operator.append(w.decode_operator(m)),
                                 w.COMMAND_QOS)
-        self.sub_runner = sub(DiagnosticArray, n.RUNNER_INFO_TOPIC, self._on_runner_info,
-                              w.INFO_QOS)
+        self.sub_runner = sub(DiagnosticArray, n.RUNNER_INFO_TOPIC, self._on_runner_info, w.INFO_QOS)
         self._publish_info(w.LEVEL_WARN, STATE_WAITING_FOR_PEERS)
         supervised = isinstance(self.controller, SupervisedController)
         mode = getattr(self.controller, "mode", ControllerMode.AUTO)
@@ -124,7 +122,9 @@ class ControllerNode(Node):
         return missing
 
     def poll(self) -> None:
-        if not self._ready and not self.missing_peers():
+        if self._ready:
+            self.finished = self.finished or runner_left(self.sub_step)
+        elif not self.missing_peers():
             self._ready = True
             self._publish_info(w.LEVEL_OK, STATE_READY)
             self.get_logger().info(f"ready ({self.kind}): all peers matched")
@@ -233,9 +233,7 @@ class ControllerNode(Node):
         return "|".join(a.kind.value for a in alarms)
 
     def _on_runner_info(self, msg: DiagnosticArray) -> None:
-        state = w.decode_runner_info(msg).state
-        if state in FINAL_STATES:
-            self.finished = state
+        self.finished = self.finished or w.run_finished(msg)
 
 
 def main(args: list[str] | None = None) -> int:

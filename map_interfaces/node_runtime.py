@@ -1,22 +1,23 @@
 """The spin loop and readiness checks every node executable shares (imports rclpy).
 
 :func:`run_node` is the one ``main`` of the node executables (patient, controller, runner, fault
-agent): rclpy's own signal handlers are off, SIGINT / SIGTERM raise :class:`KeyboardInterrupt`
-in the loop so that a node can still publish and flush (``on_interrupt``) before shutting down,
-and a configuration error (:class:`map_interfaces.errors.MapTestbedConfigError`) prints one line
-and exits 2.
+agent): rclpy's own signal handlers are off; SIGINT, SIGTERM and SIGHUP, and the end of the
+launcher that started the node (its lifeline, :mod:`map_interfaces.lifecycle`), raise
+:class:`~map_interfaces.lifecycle.Stopped` in the loop so that a node can still publish and flush
+(``on_interrupt``) before shutting down; a configuration error
+(:class:`map_interfaces.errors.MapTestbedConfigError`) prints one line and exits 2.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
-import signal
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any, Protocol
 
 from map_interfaces.errors import MapTestbedConfigError
+from map_interfaces.lifecycle import Stopped, ignore_stop_signals, install_stop_handlers, watch_lifeline
 
 
 class LockstepNode(Protocol):
@@ -29,17 +30,12 @@ class LockstepNode(Protocol):
     def poll(self) -> None: ...
 
 
-def _raise_interrupt(signum: int, frame: object) -> None:
-    raise KeyboardInterrupt
-
-
 def teardown(executor: Any, node: Any) -> None:
     """Shut down an executor, destroy a node and rclpy, ignoring a second Ctrl-C / SIGTERM
     (which must not raise inside rclpy's C++ destructors)."""
     import rclpy
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    ignore_stop_signals()
     if executor is not None:
         with contextlib.suppress(Exception):
             executor.shutdown(timeout_sec=1.0)
@@ -65,15 +61,17 @@ def spin_until_done(node: Any, executor: Any) -> int:
 
 def run_node(factory: Callable[[], Any], args: list[str] | None = None, *, name: str,
              body: Callable[[Any, Any], int] = spin_until_done,
-             on_interrupt: Callable[[Any], int] | None = None) -> int:
+             on_interrupt: Callable[[Any, Stopped], int] | None = None) -> int:
     """Init rclpy, build the node, run ``body(node, executor)``; return the exit code.
 
-    Exit codes: ``body``'s (0 done, 1 failed), 2 configuration error, 130 interrupted
-    (SIGINT or SIGTERM; ``on_interrupt(node)`` may flush and choose the code).
+    Exit codes: ``body``'s (0 done, 1 failed), 2 configuration error, ``128 + signal`` when
+    stopped (130 SIGINT, 143 SIGTERM or a lost launcher, 129 SIGHUP; ``on_interrupt(node, stop)``
+    may flush and choose the code).
     """
     from rclpy.executors import ExternalShutdownException
 
-    signal.signal(signal.SIGTERM, _raise_interrupt)
+    install_stop_handlers()
+    watch_lifeline()
     code = init_rclpy(args, name)
     if code:
         return code
@@ -88,10 +86,10 @@ def run_node(factory: Callable[[], Any], args: list[str] | None = None, *, name:
         executor = make_executor()
         executor.add_node(node)
         return body(node, executor)
-    except KeyboardInterrupt:
+    except Stopped as stop:
         if node is not None and on_interrupt is not None:
-            return on_interrupt(node)
-        return 130
+            return on_interrupt(node, stop)
+        return stop.exit_code
     except ExternalShutdownException:
         return 0
     finally:
@@ -143,6 +141,15 @@ def writer_matched(node: Any, publisher: Any, topic: str, required: Sequence[str
     if not set(required) <= node_names:
         return False
     return bool(publisher.get_subscription_count() >= len(infos))
+
+
+def runner_left(step_subscription: Any) -> str | None:
+    """``"runner gone"`` once no runner publishes ``scenario/step`` any more (after readiness).
+
+    The runner's latched final ``runner/info`` normally ends a node first; this covers a runner
+    that was killed or whose last message was lost, so that no node waits forever.
+    """
+    return "runner gone" if step_subscription.get_publisher_count() == 0 else None
 
 
 def missing_writers(checks: Sequence[tuple[Any, Any, str, Sequence[str]]]) -> list[str]:

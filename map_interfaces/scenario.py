@@ -203,6 +203,10 @@ class ExpectSpec(_Model):
     map_true_max_mmhg: Finite | None = None
     max_resync_jump_ml_per_h: Positive | None = None  # rate step at a controller (re)start
     delivered_equals_commanded: bool = False  # the pump applied exactly the controller's rate
+    # the pump delivered exactly this rate from detection until the (last) fault ends
+    delivered_after_detect_ml_per_h: NonNeg | None = None
+    # while the controller was silent (no_command rows) the pump held its last delivered rate
+    delivered_holds_last_command: bool = False
     ros_only: bool = False  # judged on a three-process run only (process-level faults)
 
 

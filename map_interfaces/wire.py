@@ -37,6 +37,7 @@ from sensor_msgs.msg import FluidPressure, JointState
 from map_interfaces import names
 from map_interfaces.messages import (
     COMMAND_TIMEOUT_NAMES,
+    FINAL_STATES,
     INFUSION_NAMES,
     RESENT_PREFIX,
     SCHEDULING_NAMES,
@@ -428,6 +429,12 @@ def encode_runner_info(ns: int, level: int, i: RunnerInfo) -> DiagnosticArray:
     if i.n_steps_done >= 0:
         values.update(reason=i.reason, n_steps_done=i.n_steps_done)
     return diagnostic(ns, names.RUNNER_NODE, level, i.state, values)
+
+
+def run_finished(msg: DiagnosticArray) -> str | None:
+    """The runner's final state (complete, incomplete, failed) if ``runner/info`` says it ended."""
+    state = decode_runner_info(msg).state
+    return state if state in FINAL_STATES else None
 
 
 def decode_runner_info(msg: DiagnosticArray) -> RunnerInfo:

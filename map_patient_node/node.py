@@ -22,7 +22,6 @@ from sensor_msgs.msg import FluidPressure, JointState
 from map_interfaces import names as n
 from map_interfaces import wire as w
 from map_interfaces.messages import (
-    FINAL_STATES,
     STATE_READY,
     STATE_WAITING_FOR_PEERS,
     AlarmEvent,
@@ -31,7 +30,7 @@ from map_interfaces.messages import (
     PumpStatus,
     Truth,
 )
-from map_interfaces.node_runtime import missing_writers, run_node
+from map_interfaces.node_runtime import missing_writers, run_node, runner_left
 from map_interfaces.params import PATIENT_PARAMS, declare, declare_scenario, reject_changes
 from map_interfaces.stamp_buffer import StampBuffer
 from map_interfaces.stamps import period_ns, s_to_stamp, stamp_to_s
@@ -85,8 +84,7 @@ class PatientNode(Node):
                                  self._on_controller_info, w.INFO_QOS)
         self.sub_step = sub(JointState, n.STEP_TOPIC, self._on_step, w.RECORDER_QOS)
         self.sub_rate = sub(JointState, n.INFUSION_TOPIC, self._on_rate, w.RECORDER_QOS)
-        self.sub_runner = sub(DiagnosticArray, n.RUNNER_INFO_TOPIC, self._on_runner_info,
-                              w.INFO_QOS)
+        self.sub_runner = sub(DiagnosticArray, n.RUNNER_INFO_TOPIC, self._on_runner_info, w.INFO_QOS)
         self._publish_info(w.LEVEL_WARN, STATE_WAITING_FOR_PEERS)
 
     # --- readiness --------------------------------------------------------------------
@@ -107,8 +105,11 @@ class PatientNode(Node):
         return missing
 
     def poll(self) -> None:
-        """Called by the spin loop: announce readiness once every peer is matched."""
-        if not self._ready and not self.missing_peers():
+        """Called by the spin loop: announce readiness once every peer is matched; leave with the
+        runner."""
+        if self._ready:
+            self.finished = self.finished or runner_left(self.sub_step)
+        elif not self.missing_peers():
             self._ready = True
             self._publish_info(w.LEVEL_OK, STATE_READY)
             self.get_logger().info("ready: all peers matched")
@@ -236,9 +237,7 @@ class PatientNode(Node):
         self.pump.intruder_present = bool(others)
 
     def _on_runner_info(self, msg: DiagnosticArray) -> None:
-        state = w.decode_runner_info(msg).state
-        if state in FINAL_STATES:
-            self.finished = state
+        self.finished = self.finished or w.run_finished(msg)
 
 
 def main(args: list[str] | None = None) -> int:

@@ -16,6 +16,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from map_interfaces.errors import MapTestbedConfigError
+from map_interfaces.lifecycle import Stopped, stop_signals_raise
 from map_interfaces.scenario import load_scenario
 
 # Modules that add subcommands through ``add_subcommands(subparsers)``.
@@ -57,7 +58,7 @@ def simulate_to_folder(scenario_path: str, controller_kind: str, out_dir: Path, 
     if metrics is not None:
         print(f"  IAE {metrics.iae_mmhg_s:.0f} mmHg s, in band {metrics.time_in_band_fraction:.1%}, "
               f"mean settling {metrics.mean_settling_time_s:.0f} s, drug {metrics.total_drug_ml:.1f} ml")
-    return 0 if result.complete else 130
+    return 0 if result.complete else result.exit_code
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
@@ -124,13 +125,14 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        code: int = args.func(args)
+        with stop_signals_raise():
+            code: int = args.func(args)
     except MapTestbedConfigError as exc:
         print(f"map-testbed {args.command}: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"map-testbed {args.command}: interrupted", file=sys.stderr)
-        return 130
+    except Stopped as stop:
+        print(f"map-testbed {args.command}: {stop.reason}", file=sys.stderr)
+        return stop.exit_code
     return code
 
 

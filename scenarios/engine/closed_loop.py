@@ -16,6 +16,7 @@ from dataclasses import asdict, dataclass
 from lpv_controller_node.control import Controller, ControlOutput
 from lpv_controller_node.gain_grid import GainGrid
 from lpv_controller_node.step import build_controller, control, drain_alarms
+from map_interfaces.lifecycle import Stopped
 from map_interfaces.scenario import Scenario
 from map_interfaces.values import SchedulingParameters
 from map_patient_node.faults import FaultInjector
@@ -110,6 +111,7 @@ class SimulationResult:
     records: list[StepRecord]
     complete: bool
     reason: str = ""
+    exit_code: int = 0  # 128 + signal when a stop signal ended the run
 
 
 def simulate(scenario: Scenario, controller_kind: str, *, gain_grid: GainGrid | None = None,
@@ -118,8 +120,9 @@ def simulate(scenario: Scenario, controller_kind: str, *, gain_grid: GainGrid | 
     """Run ``scenario`` in-process with ``controller_kind``.
 
     ``on_record`` sees every row as it is produced (the result writer streams rows to disk, so an
-    interrupted run keeps what it computed); a ``KeyboardInterrupt`` ends the run early and the
-    result is marked incomplete.
+    interrupted run keeps what it computed); a stop signal
+    (:class:`map_interfaces.lifecycle.Stopped`, or a plain ``KeyboardInterrupt``) ends the run
+    early and the result is marked incomplete with the signal's name.
     """
     patient = build_patient(scenario)
     controller = build_controller(scenario, controller_kind, gain_grid)
@@ -134,7 +137,11 @@ def simulate(scenario: Scenario, controller_kind: str, *, gain_grid: GainGrid | 
                 on_record(rec)
             if progress is not None and (k % 200 == 0 or k == n - 1):
                 progress(k + 1, n)
+    except Stopped as stop:
+        return SimulationResult(scenario, controller_kind, records, False, stop.reason,
+                                stop.exit_code)
     except KeyboardInterrupt:
-        return SimulationResult(scenario, controller_kind, records, False, "interrupted (SIGINT)")
+        return SimulationResult(scenario, controller_kind, records, False, "interrupted (SIGINT)",
+                                130)
     return SimulationResult(scenario, controller_kind, records, True)
 

@@ -62,6 +62,9 @@ def _cmd_demo(args: argparse.Namespace) -> int:
                   flush=True)
             result = run_scenario(name, run_dir, controller=kind, scenario_overrides=overrides,
                                   timeout_s=args.timeout_s)
+            if result.returncode > 128:  # a stop signal: the demo stops with it
+                print(f"map-testbed demo: {name} / {kind}: {result.message}", file=sys.stderr)
+                return result.returncode
             if not result.ok:
                 print(f"map-testbed demo: {name} / {kind} FAILED: {result.message}",
                       file=sys.stderr)

@@ -31,7 +31,7 @@ from sensor_msgs.msg import JointState
 from map_interfaces import names as n
 from map_interfaces import wire as w
 from map_interfaces.errors import NodeConfigError, ScenarioError
-from map_interfaces.messages import FINAL_STATES, InfusionCommand
+from map_interfaces.messages import InfusionCommand
 from map_interfaces.node_runtime import run_node
 from map_interfaces.params import declare
 from map_interfaces.scenario import load_scenario
@@ -103,9 +103,7 @@ class FaultAgent(Node):
                 self._event(f"intruder_gone {t_s:g}")
 
     def _on_runner_info(self, msg: DiagnosticArray) -> None:
-        state = w.decode_runner_info(msg).state
-        if state in FINAL_STATES:
-            self.finished = state
+        self.finished = self.finished or w.run_finished(msg)
 
 
 def main(args: list[str] | None = None) -> int:

@@ -11,7 +11,9 @@ never share one) and ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``. The nodes are 
 ``python -m <module>`` with a params file each (``--params-file``) derived from the scenario, and
 their output goes to ``OUT/logs/<node>.log``. :meth:`Harness.close` (also on exceptions and on
 test failure, via ``with``) stops every child - SIGINT, then SIGTERM, then SIGKILL - and removes
-the Fast DDS shared-memory segments the dead processes left behind.
+the Fast DDS shared-memory segments the dead processes left behind. Every child also holds the
+read end of the harness's lifeline (:class:`map_interfaces.lifecycle.Lifeline`): if this process
+dies without closing (SIGKILL), the children see it end and stop, marking the folder incomplete.
 
 Process-level faults (``controller_restart``, ``intruder_publisher``): the harness starts a
 fourth process, :mod:`scenarios.ros.fault_agent`, which follows ``/clock``, kills the controller or
@@ -35,6 +37,7 @@ from typing import IO, Any
 import yaml
 
 from map_interfaces import params as ros_params
+from map_interfaces.lifecycle import Lifeline, Stopped, stop_signals_ignored, stop_signals_raise
 from map_interfaces.names import (
     CONTROLLER_NODE,
     FAULT_AGENT_NODE,
@@ -152,6 +155,7 @@ class Harness:
         self.env.pop("ROS_LOCALHOST_ONLY", None)
         self.env.update(extra_env or {})
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        self._lifeline = Lifeline()  # children stop when this process ends, however it ends
         self.logs: dict[str, Path] = {}
         self._log_files: list[IO[bytes]] = []
         self._t0 = 0.0
@@ -207,7 +211,8 @@ class Harness:
         self.logs[node] = log_path
         self.procs[node] = subprocess.Popen(
             self.command(node, params_file), stdout=f, stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL, env=self.env, start_new_session=True)
+            stdin=subprocess.DEVNULL, env={**self.env, **self._lifeline.child_env()},
+            pass_fds=self._lifeline.pass_fds, start_new_session=True)
 
     def start(self) -> Harness:
         files = self._files = self.write_params()
@@ -254,11 +259,12 @@ class Harness:
         """Send ``sig`` to one node (fault injection in tests)."""
         self.procs[node].send_signal(sig)
 
-    def interrupt_runner(self) -> None:
-        """Ctrl-C the runner: it flushes and marks the folder incomplete."""
+    def interrupt_runner(self, signum: int = signal.SIGINT) -> None:
+        """Pass a stop signal to the runner: it flushes and marks the folder incomplete with the
+        signal's name."""
         p = self.procs.get(RUNNER_NODE)
         if p is not None and p.poll() is None:
-            p.send_signal(signal.SIGINT)
+            p.send_signal(signum)
 
     def wait(self, timeout_s: float | None = None) -> RunResult:
         """Wait for the runner (and the nodes) to finish; never hangs past ``timeout_s``."""
@@ -319,7 +325,14 @@ class Harness:
                          time.monotonic() - self._t0, self.domain_id)
 
     def close(self) -> None:
-        """Stop every child still alive (SIGINT, SIGTERM, SIGKILL) and clean shared memory."""
+        """Stop every child still alive (SIGINT, SIGTERM, SIGKILL) and clean shared memory.
+
+        A second stop signal while closing is ignored: the children must not be left behind.
+        """
+        with stop_signals_ignored():
+            self._close()
+
+    def _close(self) -> None:
         for sig, wait_s in ((signal.SIGINT, 3.0), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
             alive = [p for p in self.procs.values() if p.poll() is None]
             if not alive:
@@ -334,6 +347,7 @@ class Harness:
         for f in self._log_files:
             f.close()
         self._log_files.clear()
+        self._lifeline.close()
         clean_fastdds_shm()
         if self._lock is not None:
             self._lock.release()
@@ -348,12 +362,17 @@ class Harness:
 
 def run_scenario(scenario: str | Path, out_dir: str | Path, *, timeout_s: float | None = None,
                  **kwargs: Any) -> RunResult:
-    """Run ``scenario`` in three processes (see :class:`Harness`) and return the result."""
-    with Harness(scenario, out_dir, **kwargs) as h:
+    """Run ``scenario`` in three processes (see :class:`Harness`) and return the result.
+
+    SIGINT, SIGTERM or SIGHUP to this process stop the run: the signal is passed to the runner,
+    which marks the folder incomplete with its name, and the result's code is ``128 + signal``.
+    """
+    with stop_signals_raise(), Harness(scenario, out_dir, **kwargs) as h:
         try:
             return h.wait(timeout_s)
-        except KeyboardInterrupt:
-            h.interrupt_runner()
-            with contextlib.suppress(subprocess.TimeoutExpired):
+        except Stopped as stop:
+            h.interrupt_runner(stop.signum)
+            with contextlib.suppress(subprocess.TimeoutExpired, Stopped):
                 h.procs[RUNNER_NODE].wait(15.0)
-            return h._result(130, "interrupted; result folder marked incomplete", None)
+            return h._result(stop.exit_code, f"{stop.reason}; result folder marked incomplete",
+                             None)

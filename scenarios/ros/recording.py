@@ -9,6 +9,10 @@ and Foxglove expect (``===...=== MSG: pkg/Type`` separators), read from the inst
 
 Log and publish times are the message's sim-time stamp [ns] (the run's time axis), so a player
 replays the run on its own clock; the header stamps carry the same value.
+
+Chunks are small (:data:`CHUNK_BYTES`) and the file is flushed every :data:`FLUSH_EVERY` messages,
+so a runner killed without a chance to close (SIGKILL) still leaves the messages of every
+complete chunk; :func:`read_messages` reads such a file without its summary.
 """
 
 from __future__ import annotations
@@ -21,6 +25,8 @@ from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
 _SEPARATOR = "=" * 80 + "\n"
+CHUNK_BYTES = 128 * 1024
+FLUSH_EVERY = 2000
 _BUILTINS = {"bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16",
              "int32", "uint32", "int64", "uint64", "string", "wstring"}
 
@@ -103,7 +109,7 @@ class McapRecorder:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = self.path.open("wb")
-        self._writer = Writer(self._file, compression=CompressionType.ZSTD)
+        self._writer = Writer(self._file, chunk_size=CHUNK_BYTES, compression=CompressionType.ZSTD)
         self._writer.start(profile="ros2", library="map-testbed scenarios.ros.recording")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
@@ -134,6 +140,8 @@ class McapRecorder:
         self._writer.add_message(channel_id, log_time=time_ns, data=data,
                                  publish_time=time_ns, sequence=seq)
         self.count += 1
+        if self.count % FLUSH_EVERY == 0:
+            self._file.flush()
 
     def close(self) -> None:
         if not self.closed:
@@ -184,13 +192,30 @@ class RunRecording:
 
 
 def read_messages(path: str | Path) -> list[tuple[str, int, Any]]:
-    """Decode every message of an MCAP file: ``(topic, log_time_ns, ros_msg)`` in log order."""
-    from mcap.reader import make_reader
+    """Decode every message of an MCAP file: ``(topic, log_time_ns, ros_msg)`` in log order.
+
+    A file cut short (its writer was killed) has no summary: its complete chunks are read in
+    file order, and what follows the last complete record is ignored.
+    """
+    from mcap.exceptions import McapError
+    from mcap.reader import NonSeekingReader, make_reader
     from mcap_ros2.decoder import DecoderFactory
 
     out: list[tuple[str, int, Any]] = []
     with Path(path).open("rb") as f:
-        reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        for _schema, channel, message, decoded in reader.iter_decoded_messages(log_time_order=True):
-            out.append((channel.topic, message.log_time, decoded))
-    return out
+        try:
+            reader = make_reader(f, decoder_factories=[DecoderFactory()])
+            for _s, channel, message, decoded in reader.iter_decoded_messages(log_time_order=True):
+                out.append((channel.topic, message.log_time, decoded))
+            return out
+        except (McapError, EOFError):
+            pass
+        f.seek(0)
+        out.clear()
+        try:
+            stream = NonSeekingReader(f, decoder_factories=[DecoderFactory()])
+            for _s, channel, message, decoded in stream.iter_decoded_messages(log_time_order=False):
+                out.append((channel.topic, message.log_time, decoded))
+        except (McapError, EOFError):
+            pass  # the cut: everything before it is kept
+    return sorted(out, key=lambda m: m[1])

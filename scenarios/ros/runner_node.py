@@ -24,6 +24,7 @@ from sensor_msgs.msg import JointState
 
 from map_interfaces import names as n
 from map_interfaces import wire as w
+from map_interfaces.lifecycle import Stopped
 from map_interfaces.messages import STATE_WAITING, RunnerInfo, StepCommand
 from map_interfaces.node_runtime import missing_writers, run_node
 from map_interfaces.params import RUNNER_PARAMS, declare, declare_scenario
@@ -215,11 +216,11 @@ class RunnerNode(Node):
                  f"({scenario.duration_s / max(wall, 1e-9):.0f}x real time) -> {out}")
         return 0
 
-    def interrupted(self) -> int:
-        """SIGINT / SIGTERM: flush, mark the folder incomplete, exit 130."""
-        self.finish(None, False, "interrupted (SIGINT)")
-        print(f"{n.RUNNER_NODE}: interrupted; result folder marked incomplete", file=sys.stderr, flush=True)
-        return 130
+    def interrupted(self, stop: Stopped) -> int:
+        """A stop signal or a lost launcher: flush, mark the folder incomplete with the cause."""
+        self.finish(None, False, stop.reason)
+        print(f"{n.RUNNER_NODE}: {stop.reason}; result folder marked incomplete", file=sys.stderr)
+        return stop.exit_code
 
     def finish(self, executor: Any, complete: bool, reason: str) -> None:
         """Flush the recording, finalize the folder, tell the nodes, give them time to leave."""
@@ -240,9 +241,9 @@ class RunnerNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    """Console script ``scenario_runner_node``; exit 0 complete, 1 failed, 2 config, 130 Ctrl-C."""
+    """Console script ``scenario_runner_node``; exit 0 complete, 1 failed, 2 config, 128 + signal."""
     return run_node(RunnerNode, args, name=n.RUNNER_NODE, body=lambda node, ex: node.run(ex),
-                    on_interrupt=lambda node: node.interrupted())
+                    on_interrupt=lambda node, stop: node.interrupted(stop))
 
 
 if __name__ == "__main__":

@@ -19,6 +19,7 @@ from typing import Any
 
 from lpv_controller_node.gain_grid import GainGrid
 from map_interfaces.scenario import Scenario, load_scenario, shipped_scenario_dirs
+from map_interfaces.values import NO_COMMAND, NOT_SAMPLE_REJECTIONS
 from scenarios.engine.closed_loop import StepRecord, simulate
 
 FAULT_DIR = shipped_scenario_dirs()[1]
@@ -62,7 +63,6 @@ def _first(records: Sequence[StepRecord], t0: float, pred: object) -> float:
     return math.nan
 
 
-NO_COMMAND = "no_command"  # mode of a row whose step went on without a controller answer
 
 
 def evaluate(scenario: Scenario, controller: str, records: Sequence[StepRecord], *,
@@ -122,6 +122,20 @@ def evaluate(scenario: Scenario, controller: str, records: Sequence[StepRecord],
     if exp.max_resync_jump_ml_per_h is not None:
         checks.append(Check("max_resync_jump_ml_per_h", jump <= exp.max_resync_jump_ml_per_h,
                             f"{jump:.3f} <= {exp.max_resync_jump_ml_per_h} ml/h at the restart"))
+    if exp.delivered_after_detect_ml_per_h is not None:
+        rate = exp.delivered_after_detect_ml_per_h
+        window = [r for r in records if start + detect <= r.t_s < end] if detect == detect else []
+        wrong = [r.t_s for r in window if r.delivered_ml_per_h != rate]
+        checks.append(Check("delivered_after_detect_ml_per_h", bool(window) and not wrong,
+                            f"{len(window)} steps from detection to the fault end, "
+                            f"{len(wrong)} not at {rate:g} ml/h"))
+    if exp.delivered_holds_last_command:
+        silent = [i for i, r in enumerate(records) if r.t_s >= start and r.mode == NO_COMMAND]
+        held_rate = records[silent[0] - 1].delivered_ml_per_h if silent and silent[0] > 0 \
+            else math.nan
+        wrong = [records[i].t_s for i in silent if records[i].delivered_ml_per_h != held_rate]
+        checks.append(Check("delivered_holds_last_command", bool(silent) and not wrong,
+                            f"{len(silent)} silent steps at {held_rate:.3f} ml/h, {len(wrong)} not"))
     if exp.delivered_equals_commanded:
         wrong = [r.t_s for r in records if r.mode != NO_COMMAND
                  and r.delivered_ml_per_h != r.infusion_ml_per_h]
@@ -137,12 +151,6 @@ def evaluate(scenario: Scenario, controller: str, records: Sequence[StepRecord],
         commands_missing=missing, resync_jump_ml_per_h=jump)
 
 
-_NOT_REJECTIONS = {"scheduling_out_of_box", "fallback_safe_rate", "recovered",
-                   # pump-side alarms (map_patient_node.pump): not about the controller's sample
-                   "pump_limit", "invalid_command", "stale_command", "pump_watchdog",
-                   "command_resumed", "intruder_publisher", "controller_resync"}
-
-
 def _rejected_not_integrated(records: Sequence[StepRecord]) -> bool:
     """A step whose sample was rejected (or that ran in FALLBACK) leaves the integrator unchanged.
 
@@ -153,7 +161,7 @@ def _rejected_not_integrated(records: Sequence[StepRecord]) -> bool:
     for cur, nxt in zip(records, records[1:], strict=False):
         if NO_COMMAND in (cur.mode, nxt.mode) or "controller_resync" in nxt.alarms:
             continue  # no controller state to compare / a restarted controller's re-seed
-        rejected = cur.mode != "auto" or bool(set(cur.alarms.split("|")) - _NOT_REJECTIONS - {""})
+        rejected = cur.mode != "auto" or bool(set(cur.alarms.split("|")) - NOT_SAMPLE_REJECTIONS - {""})
         if rejected and "recovered" not in nxt.alarms and nxt.x_e_mmhg_s != cur.x_e_mmhg_s:
             return False
     return True

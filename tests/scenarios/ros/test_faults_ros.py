@@ -120,6 +120,34 @@ def test_controller_killed_and_restarted(tmp_path: Path) -> None:
     assert rec[-1].t_s == 899.0 and rec[-1].mode == "auto"
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize(("name", "policy", "expected_ml_per_h"), [
+    ("watchdog_hold", "hold", None), ("watchdog_stop", "stop", 0.0),
+    ("intruder_safe_rate", "safe_rate", 20.0), ("intruder_stop", "stop", 0.0)])
+def test_pump_policies(name: str, policy: str, expected_ml_per_h: float | None,
+                       tmp_path: Path) -> None:
+    """The watchdog actions and intruder actions: each a fault scenario whose criteria pass, plus
+    an independent look at the rows."""
+    scenario = load_scenario(name)
+    assert policy in (scenario.pump.watchdog_action, scenario.pump.intruder_action)
+    out = tmp_path / name
+    outcome = run_ros(resolve_scenario_path(name), "pi", out)
+    assert outcome.passed, [c for c in outcome.checks if not c.passed]
+    rec = records_from_run(out)
+    if name.startswith("watchdog"):
+        gap = [r for r in rec if r.mode == "no_command"]
+        watchdog = next(r for r in gap if "pump_watchdog" in r.alarms)
+        after = [r.delivered_ml_per_h for r in gap if r.t_s >= watchdog.t_s]
+        held = next(r for r in reversed(rec) if r.t_s < gap[0].t_s).delivered_ml_per_h
+        assert set(after) == {held if expected_ml_per_h is None else expected_ml_per_h}
+    else:
+        alarm = next(r for r in rec if "intruder_publisher" in r.alarms)
+        during = {r.delivered_ml_per_h for r in rec if alarm.t_s <= r.t_s < 600.0}
+        assert during == {expected_ml_per_h}
+        # before the detection the pump applied the controller's own commands, never the intruder's
+        assert all(r.delivered_ml_per_h == r.infusion_ml_per_h for r in rec if r.t_s < alarm.t_s)
+
+
 def test_intruder_publisher_is_detected_and_ignored(tmp_path: Path) -> None:
     path = resolve_scenario_path("intruder_publisher")
     out = tmp_path / "intruder"

@@ -1,0 +1,32 @@
+# Fault (process level): the controller is killed at 300 s and restarted at 320 s, with the pump's
+# watchdog action 'hold': the pump keeps the last commanded rate while the controller is silent.
+name: fault_watchdog_hold
+description: Controller killed at 300 s, restarted at 320 s; pump watchdog_action hold.
+seed: 22
+schema_version: 1
+duration_s: 900
+control_period_s: 1.0
+patient:
+  kind: fixed
+reference:
+  - {t_s: 0, map_mmhg: 70}
+  - {t_s: 120, map_mmhg: 85}
+noise:
+  intensity_mmhg2_s: 0.05
+controllers: [pi, lpv]
+pump:
+  watchdog_action: hold
+faults:
+  - {kind: controller_restart, start_s: 300, duration_s: 20}
+expect:
+  behaviour: >
+    Without commands the pump holds the last rate; after 5 s of silence its watchdog raises the
+    high-priority pump_watchdog alarm and, under 'hold', keeps delivering that same rate until
+    the restarted controller re-synchronises from it (controller_resync, no jump).
+  alarms: [pump_watchdog, controller_resync]
+  detect_within_s: 30
+  delivered_holds_last_command: true
+  max_resync_jump_ml_per_h: 2
+  map_true_min_mmhg: 75
+  map_true_max_mmhg: 95
+  ros_only: true
