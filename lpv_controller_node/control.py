@@ -1,8 +1,10 @@
-"""Control laws: gain-scheduled LPV state feedback, a fixed-gain PI baseline and manual infusion.
+"""The built-in control laws: gain-scheduled LPV state feedback, the fixed-gain PI baseline and the
+manual program. Each implements the control-law API of :mod:`lpv_controller_node.law`.
 
-All laws run at a fixed sample period ``h`` and return the pump rate to hold over
-``[t_k, t_k + h)``. They share :class:`PumpLimits` (``0 <= rate <= max``, optional slew limit) and
-conditional-integration anti-windup on the tracking integrator ``x_e``.
+All laws run at a fixed sample period ``h`` and ask for the pump rate to hold over
+``[t_k, t_k + h)``; the runner applies :class:`~lpv_controller_node.law.PumpLimits`. The LPV and
+PI laws integrate the tracking error ``x_e`` with conditional-integration anti-windup: they apply
+the same limits to their own request to know whether the pump saturates.
 
 LPV law (paper Theorem 2, eq. (19) and Section III-A):
     state ``s = [x, u, x_e]`` with ``x = y = MAP_meas - MAP_b`` [mmHg], ``u`` the actuator-filter
@@ -18,118 +20,17 @@ LPV law (paper Theorem 2, eq. (19) and Section III-A):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import Protocol
+from dataclasses import dataclass
 
 import numpy as np
 
 from lpv_controller_node.gain_grid import GainGrid
+from lpv_controller_node.law import ControllerConfig, LawInput, LawOutput, saturation
 from map_interfaces.errors import ControllerConfigError, check_number
-from map_interfaces.values import ControllerMode
 
 
-def _check(name: str, value: float, lo: float | None = None, hi: float | None = None,
-           strict_lo: bool = False) -> None:
-    check_number(name, value, lo=lo, hi=hi, lo_open=strict_lo, error=ControllerConfigError)
-
-
-@dataclass(frozen=True)
-class PumpLimits:
-    """Infusion pump limits.
-
-    Parameters
-    ----------
-    max_rate_ml_per_h:
-        Upper rate limit [ml/h] (**default** 120 ml/h, DESIGN.md section 5). The lower limit is 0.
-    max_slew_ml_per_h_per_s:
-        Optional bound on the rate change between consecutive commands [ml/h per s].
-    """
-
-    max_rate_ml_per_h: float = 120.0
-    max_slew_ml_per_h_per_s: float | None = None
-
-    def __post_init__(self) -> None:
-        _check("limits.max_rate_ml_per_h", self.max_rate_ml_per_h, 0.0, strict_lo=True)
-        if self.max_slew_ml_per_h_per_s is not None:
-            _check("limits.max_slew_ml_per_h_per_s", self.max_slew_ml_per_h_per_s, 0.0,
-                   strict_lo=True)
-
-    def apply(self, rate_ml_per_h: float, previous_ml_per_h: float, period_s: float) -> float:
-        """Clip a requested rate to the slew limit (from ``previous``) and to ``[0, max]``."""
-        rate = rate_ml_per_h
-        if not math.isfinite(rate):
-            rate = previous_ml_per_h
-        if self.max_slew_ml_per_h_per_s is not None:
-            step = self.max_slew_ml_per_h_per_s * period_s
-            rate = min(max(rate, previous_ml_per_h - step), previous_ml_per_h + step)
-        return min(max(rate, 0.0), self.max_rate_ml_per_h)
-
-
-@dataclass(frozen=True)
-class ControllerConfig:
-    """Settings shared by every control law.
-
-    Parameters
-    ----------
-    sample_period_s:
-        Control period ``h`` [s] (**default** 1 s; bedside monitors report every 1-3 s).
-    baseline_map_mmhg:
-        ``MAP_b`` [mmHg] subtracted from measured MAP to form the deviation state ``x``.
-    limits:
-        Pump limits.
-    anti_windup:
-        Conditional integration of ``x_e`` while the pump is saturated.
-    """
-
-    sample_period_s: float = 1.0
-    baseline_map_mmhg: float = 70.0
-    limits: PumpLimits = field(default_factory=PumpLimits)
-    anti_windup: bool = True
-
-    def __post_init__(self) -> None:
-        _check("sample_period_s", self.sample_period_s, 0.0, 60.0, strict_lo=True)
-        _check("baseline_map_mmhg", self.baseline_map_mmhg, 0.0, 300.0)
-
-
-@dataclass(frozen=True)
-class ControlInput:
-    """One sample presented to a controller at time ``t_s``.
-
-    ``map_mmhg`` is the measured MAP, ``reference_mmhg`` the target MAP (both absolute, mmHg);
-    ``K_mmhg_h_per_ml``, ``T_s``, ``tau_s`` the scheduling estimate ``rho``.
-    """
-
-    t_s: float
-    map_mmhg: float
-    reference_mmhg: float
-    K_mmhg_h_per_ml: float = math.nan
-    T_s: float = math.nan
-    tau_s: float = math.nan
-
-
-@dataclass(frozen=True)
-class ControlOutput:
-    """What a controller decided at ``t_s``: hold ``rate_ml_per_h`` over ``[t_s, t_s + h)``."""
-
-    t_s: float
-    rate_ml_per_h: float
-    mode: ControllerMode
-    u_a_ml_per_h: float = math.nan
-    x_e_mmhg_s: float = 0.0
-    saturated: bool = False
-    scheduling_clamped: bool = False
-    measurement_valid: bool = True
-
-
-class Controller(Protocol):
-    """A sampled control law."""
-
-    kind: str
-    config: ControllerConfig
-
-    def step(self, inp: ControlInput) -> ControlOutput: ...
-
-    def reset(self) -> None: ...
+def _check(name: str, value: float, lo: float | None = None, strict_lo: bool = False) -> None:
+    check_number(name, value, lo=lo, lo_open=strict_lo, error=ControllerConfigError)
 
 
 def _integrate(x_e: float, error: float, h: float, saturation: int, direction: float,
@@ -144,19 +45,10 @@ def _integrate(x_e: float, error: float, h: float, saturation: int, direction: f
     return x_e + h * error
 
 
-def _saturation(requested: float, delivered: float) -> int:
-    if requested > delivered + 1e-12:
-        return 1
-    if requested < delivered - 1e-12:
-        return -1
-    return 0
-
-
 class _IntegratingLaw:
-    """Shared part of the LPV and PI laws: state ``(x_e, u)``, the non-finite guard, limits and
-    anti-windup."""
+    """Shared part of the LPV and PI laws: state ``(x_e, u)``, limits and anti-windup."""
 
-    kind = ""
+    name = ""
 
     def __init__(self, config: ControllerConfig | None) -> None:
         self.config = config or ControllerConfig()
@@ -166,29 +58,19 @@ class _IntegratingLaw:
         self.x_e_mmhg_s = 0.0
         self.u_ml_per_h = 0.0
 
-    def step(self, inp: ControlInput) -> ControlOutput:
-        if not math.isfinite(inp.map_mmhg) or not math.isfinite(inp.reference_mmhg):
-            # Never integrate a non-finite sample: hold the last rate.
-            return ControlOutput(inp.t_s, self.u_ml_per_h, ControllerMode.FALLBACK,
-                                 x_e_mmhg_s=self.x_e_mmhg_s, measurement_valid=False)
-        return self._step(inp)
-
-    def _step(self, inp: ControlInput) -> ControlOutput:
-        raise NotImplementedError
-
-    def _finish(self, inp: ControlInput, requested: float, error_mmhg: float, direction: float,
-                u_a: float, clamped: bool = False) -> ControlOutput:
-        """Apply the limits to ``requested``, integrate ``error`` unless that winds up, commit."""
+    def _finish(self, requested: float, error_mmhg: float, direction: float, u_a: float,
+                clamped: bool = False) -> LawOutput:
+        """Integrate ``error`` unless the limits cut ``requested`` and that would wind up."""
         cfg = self.config
         h = cfg.sample_period_s
         delivered = cfg.limits.apply(requested, self.u_ml_per_h, h)
-        sat = _saturation(requested, delivered)
+        sat = saturation(requested, delivered)
         x_e_used = self.x_e_mmhg_s
         self.x_e_mmhg_s = _integrate(self.x_e_mmhg_s, error_mmhg, h, sat, direction,
                                      cfg.anti_windup)
         self.u_ml_per_h = delivered
-        return ControlOutput(inp.t_s, delivered, ControllerMode.AUTO, u_a_ml_per_h=u_a,
-                             x_e_mmhg_s=x_e_used, saturated=sat != 0, scheduling_clamped=clamped)
+        return LawOutput(requested, u_a_ml_per_h=u_a, x_e_mmhg_s=x_e_used,
+                         scheduling_clamped=clamped)
 
 
 class LPVController(_IntegratingLaw):
@@ -202,7 +84,7 @@ class LPVController(_IntegratingLaw):
         Period, baseline and limits.
     """
 
-    kind = "lpv"
+    name = "lpv"
 
     def __init__(self, gain_grid: GainGrid, config: ControllerConfig | None = None) -> None:
         super().__init__(config)
@@ -212,7 +94,7 @@ class LPVController(_IntegratingLaw):
         self._a = math.exp(-lam * h)  # exact ZOH of u' = -Lambda u + Omega u_a
         self._b = om / lam * (1.0 - self._a)
 
-    def _step(self, inp: ControlInput) -> ControlOutput:
+    def step(self, inp: LawInput) -> LawOutput:
         cfg = self.config
         y = inp.map_mmhg - cfg.baseline_map_mmhg
         r = inp.reference_mmhg - cfg.baseline_map_mmhg
@@ -221,7 +103,18 @@ class LPVController(_IntegratingLaw):
         k_x, k_u, k_xe = float(g[0]), float(g[1]), float(g[2])
         u_a = k_x * y + k_u * self.u_ml_per_h + k_xe * self.x_e_mmhg_s
         requested = self._a * self.u_ml_per_h + self._b * u_a
-        return self._finish(inp, requested, r - y, math.copysign(1.0, k_xe), u_a, lookup.clamped)
+        return self._finish(requested, r - y, math.copysign(1.0, k_xe), u_a, lookup.clamped)
+
+    def resync(self, rate_ml_per_h: float, inp: LawInput) -> None:
+        """Bumpless: filter state = the rate, ``x_e`` solved from ``u_a = k_x y + k_u u + k_xe x_e``
+        with the filter's DC gain ``Omega / Lambda`` divided out."""
+        y = inp.map_mmhg - self.config.baseline_map_mmhg
+        g = self.gain_grid.lookup(inp.K_mmhg_h_per_ml, inp.T_s, inp.tau_s).gain
+        k_x, k_u, k_xe = float(g[0]), float(g[1]), float(g[2])
+        self.u_ml_per_h = rate_ml_per_h
+        u_a = rate_ml_per_h / (self.gain_grid.Omega_per_s / self.gain_grid.Lambda_per_s)
+        if k_xe != 0:
+            self.x_e_mmhg_s = (u_a - k_x * y - k_u * rate_ml_per_h) / k_xe
 
 
 @dataclass(frozen=True)
@@ -262,17 +155,23 @@ class PIGains:
 class PIController(_IntegratingLaw):
     """Fixed-gain PI baseline with the same pump limits and anti-windup as the LPV law."""
 
-    kind = "pi"
+    name = "pi"
 
     def __init__(self, gains: PIGains | None = None, config: ControllerConfig | None = None) -> None:
         self.gains = gains or PIGains.simc()
         super().__init__(config)
 
-    def _step(self, inp: ControlInput) -> ControlOutput:
+    def step(self, inp: LawInput) -> LawOutput:
         e = inp.reference_mmhg - inp.map_mmhg
         kp, ti = self.gains.kp_ml_per_h_per_mmhg, self.gains.ti_s
         requested = kp * (e + self.x_e_mmhg_s / ti)
-        return self._finish(inp, requested, e, 1.0, requested)
+        return self._finish(requested, e, 1.0, requested)
+
+    def resync(self, rate_ml_per_h: float, inp: LawInput) -> None:
+        """Bumpless: ``rate = kp (e + x_e / ti)`` solved for ``x_e``."""
+        e = inp.reference_mmhg - inp.map_mmhg
+        self.u_ml_per_h = rate_ml_per_h
+        self.x_e_mmhg_s = self.gains.ti_s * (rate_ml_per_h / self.gains.kp_ml_per_h_per_mmhg - e)
 
 
 @dataclass(frozen=True)
@@ -303,40 +202,16 @@ class ManualProgram:
 class ManualController:
     """MANUAL mode: a fixed (programmed) infusion rate, e.g. the open-loop step of the paper's Fig. 2."""
 
-    kind = "manual"
+    name = "manual"
 
     def __init__(self, program: ManualProgram | None = None,
                  config: ControllerConfig | None = None) -> None:
         self.program = program or ManualProgram()
         self.config = config or ControllerConfig()
-        self.reset()
 
     def reset(self) -> None:
-        self.u_ml_per_h = 0.0
+        pass
 
-    def step(self, inp: ControlInput) -> ControlOutput:
+    def step(self, inp: LawInput) -> LawOutput:
         requested = self.program.rate_at(inp.t_s)
-        delivered = self.config.limits.apply(requested, self.u_ml_per_h,
-                                             self.config.sample_period_s)
-        self.u_ml_per_h = delivered
-        return ControlOutput(inp.t_s, delivered, ControllerMode.MANUAL, u_a_ml_per_h=requested,
-                             saturated=_saturation(requested, delivered) != 0,
-                             measurement_valid=math.isfinite(inp.map_mmhg))
-
-
-CONTROLLER_KINDS = ("lpv", "pi", "manual")
-
-
-def make_controller(kind: str, config: ControllerConfig | None = None, *,
-                    gain_grid: GainGrid | None = None, pi_gains: PIGains | None = None,
-                    manual_program: ManualProgram | None = None) -> Controller:
-    """Build a controller by name (``"lpv"``, ``"pi"`` or ``"manual"``)."""
-    if kind == "lpv":
-        if gain_grid is None:
-            raise ControllerConfigError("controller: 'lpv' needs a gain grid")
-        return LPVController(gain_grid, config)
-    if kind == "pi":
-        return PIController(pi_gains, config)
-    if kind == "manual":
-        return ManualController(manual_program, config)
-    raise ControllerConfigError(f"controller: {kind!r} is not one of {', '.join(CONTROLLER_KINDS)}")
+        return LawOutput(requested, u_a_ml_per_h=requested, x_e_mmhg_s=0.0)

@@ -27,13 +27,14 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import FluidPressure, JointState
 
-from lpv_controller_node.control import CONTROLLER_KINDS, ControlInput
-from lpv_controller_node.operator import apply_operator_requests
-from lpv_controller_node.safety import SupervisedController, resync_law
+from lpv_controller_node.law import ControlInput
+from lpv_controller_node.operator import apply_operator_requests, new_events, rejoin
+from lpv_controller_node.registry import resolve
+from lpv_controller_node.safety import SupervisedController
 from lpv_controller_node.step import build_controller, control
 from map_interfaces import names as n
 from map_interfaces import wire as w
-from map_interfaces.errors import NodeConfigError
+from map_interfaces.errors import ControlLawError, ControllerConfigError, NodeConfigError
 from map_interfaces.messages import (
     STATE_READY,
     STATE_WAITING_FOR_PEERS,
@@ -62,11 +63,13 @@ class ControllerNode(Node):
         super().__init__(n.CONTROLLER_NODE, parameter_overrides=overrides, **kwargs)
         self.scenario = declare_scenario(self, CONTROLLER_PARAMS)
         self.kind = str(declare(self, "control_law", self.scenario.controllers[0],
-                                "Control law: one of " + ", ".join(CONTROLLER_KINDS) +
-                                " (default: the scenario's first controller)."))
-        if self.kind not in CONTROLLER_KINDS:
-            raise NodeConfigError(f"parameter 'control_law': {self.kind!r} is not one of "
-                                  + ", ".join(CONTROLLER_KINDS))
+                                "Control law: a built-in or registered name, "
+                                "package.module:ClassName or file.py:ClassName (default: the "
+                                "scenario's first controller; map-testbed controllers lists them)."))
+        try:
+            resolve(self.kind)
+        except ControllerConfigError as exc:
+            raise NodeConfigError(f"parameter 'control_law': {exc}") from None
         self.exit_on_complete = bool(declare(
             self, "exit_on_complete", True,
             "Exit when the runner reports the run finished [bool]."))
@@ -157,7 +160,7 @@ class ControllerNode(Node):
     def _progress(self) -> None:
         if not self._ready:
             return
-        while True:
+        while self.error is None:
             ns = -1 if self.k is None else self.k * self.h_ns
             if not self._complete(ns):
                 later = [s for s in self.buffer.stamps("step") if s > ns and self._complete(s)]
@@ -189,7 +192,12 @@ class ControllerNode(Node):
         for warning in apply_operator_requests(self.controller, self.kind, t_s, self.operator):
             self.get_logger().warn(warning)
         self.operator = []
-        out = control(self.controller, t_s, sample.map_mmhg, reference, rho_hat, stamp_s=stamp_s)
+        try:
+            out = control(self.controller, t_s, sample.map_mmhg, reference, rho_hat, stamp_s=stamp_s)
+        except ControlLawError as exc:  # the run stops with one line; the rows so far are kept
+            self.error = str(exc)
+            self.get_logger().error(self.error)
+            return self._publish_info(w.LEVEL_ERROR, self.error)
         alarms = "|".join(a for a in (self._publish_events(ns), extra) if a)
         self.pub_rate.publish(w.encode_infusion(ns, InfusionCommand(out.rate_ml_per_h,
                                                                     self.token)))
@@ -202,11 +210,7 @@ class ControllerNode(Node):
         rate = w.decode_pump_status(self.pumps[ns - self.h_ns]).rate_ml_per_h
         if not math.isfinite(rate):  # the pump reported no rate
             return ""
-        ctl = self.controller
-        if math.isfinite(inp.map_mmhg):
-            resync_law(ctl.law if isinstance(ctl, SupervisedController) else ctl, rate, inp)
-        if isinstance(ctl, SupervisedController):
-            ctl.rate_ml_per_h = rate
+        rejoin(self.controller, rate, inp)
         message = f"joined the run at t = {t_s:g} s: resynchronised to the pump's {rate:g} ml/h"
         self.get_logger().warn(message)
         self.pub_alarm.publish(w.encode_alarm(ns, AlarmEvent(
@@ -217,20 +221,14 @@ class ControllerNode(Node):
 
     def _publish_events(self, ns: int) -> str:
         """Publish new mode transitions and alarms; return the alarm kinds of this step."""
-        ctl = self.controller
-        if not isinstance(ctl, SupervisedController):
-            return ""
-        previous = ctl.transitions[self._n_transitions - 1][1].value \
-            if self._n_transitions else ControllerMode.STOPPED.value
-        for t, mode, reason in ctl.transitions[self._n_transitions:]:
-            self._publish_mode(ns, ModeEvent(mode.value, reason, t, previous, self.kind))
-            previous = mode.value
-        self._n_transitions = len(ctl.transitions)
-        alarms = ctl.drain_alarms()
-        for a in alarms:
-            self.pub_alarm.publish(w.encode_alarm(ns, AlarmEvent(
-                a.kind.value, a.priority.value, a.t_s, n.CONTROLLER_NODE, a.message)))
-        return "|".join(a.kind.value for a in alarms)
+        modes, alarms = new_events(self.controller, self._n_transitions, self.kind,
+                                   n.CONTROLLER_NODE)
+        for event in modes:
+            self._publish_mode(ns, event)
+        self._n_transitions += len(modes)
+        for alarm in alarms:
+            self.pub_alarm.publish(w.encode_alarm(ns, alarm))
+        return "|".join(a.kind for a in alarms)
 
     def _on_runner_info(self, msg: DiagnosticArray) -> None:
         self.finished = self.finished or w.run_finished(msg)

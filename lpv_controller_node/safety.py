@@ -31,13 +31,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from lpv_controller_node.control import (
-    ControlInput,
-    Controller,
-    ControlOutput,
-    LPVController,
-    PIController,
-)
+from lpv_controller_node.law import ControlInput, ControlOutput, LawRunner
 from map_interfaces.errors import ControllerConfigError
 from map_interfaces.scenario import SafetySpec
 from map_interfaces.values import ALARM_PRIORITY, AlarmKind, AlarmPriority, ControllerMode
@@ -117,7 +111,7 @@ class SupervisedController:
     receive samples with their own stamps call ``step(inp, now_s=clock)``.
     """
 
-    def __init__(self, law: Controller, config: SafetyConfig | None = None) -> None:
+    def __init__(self, law: LawRunner, config: SafetyConfig | None = None) -> None:
         self.law = law
         self.kind = law.kind
         self.config = law.config
@@ -314,31 +308,8 @@ class SupervisedController:
                              measurement_valid=valid)
 
     def _law_x_e(self) -> float:
-        return float(getattr(self.law, "x_e_mmhg_s", 0.0))
+        return self.law.x_e_mmhg_s
 
     def _resync(self, inp: ControlInput) -> None:
         """Bumpless transfer: seed the law so its next command continues the delivered rate."""
-        resync_law(self.law, self.rate_ml_per_h, inp)
-
-
-def resync_law(law: Controller, rate_ml_per_h: float, inp: ControlInput) -> None:
-    """Re-seed ``law``'s integrator and filter so that ``law.step(inp)`` returns ~``rate``.
-
-    PI: ``rate = kp (e + x_e / ti)`` solved for ``x_e``. LPV: the filter state is set to the rate
-    and ``x_e`` solved from ``u_a = k_x y + k_u u + k_xe x_e = rate`` (the filter's DC gain
-    ``Omega / Lambda`` is divided out). Other laws keep their state.
-    """
-    cfg = law.config
-    if isinstance(law, PIController):
-        e = inp.reference_mmhg - inp.map_mmhg
-        law.u_ml_per_h = rate_ml_per_h
-        law.x_e_mmhg_s = law.gains.ti_s * (rate_ml_per_h / law.gains.kp_ml_per_h_per_mmhg - e)
-    elif isinstance(law, LPVController):
-        y = inp.map_mmhg - cfg.baseline_map_mmhg
-        g = law.gain_grid.lookup(inp.K_mmhg_h_per_ml, inp.T_s, inp.tau_s).gain
-        k_x, k_u, k_xe = float(g[0]), float(g[1]), float(g[2])
-        law.u_ml_per_h = rate_ml_per_h
-        dc = law.gain_grid.Omega_per_s / law.gain_grid.Lambda_per_s
-        u_a = rate_ml_per_h / dc
-        if k_xe != 0:
-            law.x_e_mmhg_s = (u_a - k_x * y - k_u * rate_ml_per_h) / k_xe
+        self.law.resync(self.rate_ml_per_h, inp)

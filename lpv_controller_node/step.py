@@ -10,19 +10,25 @@ from __future__ import annotations
 from pathlib import Path
 
 from lpv_controller_node.control import (
+    LPVController,
+    ManualController,
+    ManualProgram,
+    PIController,
+    PIGains,
+)
+from lpv_controller_node.gain_grid import DEFAULT_GAIN_GRID_PATH, GainGrid, load_gain_grid
+from lpv_controller_node.law import (
     ControlInput,
     Controller,
     ControllerConfig,
     ControlOutput,
-    ManualProgram,
-    PIGains,
+    LawRunner,
     PumpLimits,
-    make_controller,
 )
-from lpv_controller_node.gain_grid import DEFAULT_GAIN_GRID_PATH, GainGrid, load_gain_grid
+from lpv_controller_node.registry import build_user_law, params_for
 from lpv_controller_node.safety import SafetyConfig, SupervisedController
 from map_interfaces.scenario import Scenario
-from map_interfaces.values import SchedulingParameters
+from map_interfaces.values import ControllerMode, SchedulingParameters
 
 
 def controller_config(scenario: Scenario) -> ControllerConfig:
@@ -48,27 +54,39 @@ def pi_gains(scenario: Scenario) -> PIGains:
     return PIGains.simc(p.simc_K_mmhg_h_per_ml, p.simc_T_s, p.simc_tau_s, p.simc_tau_c_s)
 
 
-def build_controller(scenario: Scenario, kind: str, gain_grid: GainGrid | None = None) -> Controller:
-    """A fresh controller of ``kind`` (``lpv``, ``pi``, ``manual``) configured by ``scenario``.
+def build_law(scenario: Scenario, spec: str, gain_grid: GainGrid | None = None) -> object:
+    """The control law ``spec`` names (lpv_controller_node.registry), configured by ``scenario``.
+
+    ``lpv``, ``pi`` and ``manual`` take their settings from the scenario's own sections
+    (``controller.gain_grid``, ``controller.pi``, ``controller.manual``); every other law is
+    ``Class(config, **controller.law_params[spec])``.
+    """
+    config = controller_config(scenario)
+    if spec == "lpv":
+        return LPVController(gain_grid or load_gain_grid(gain_grid_path(scenario)), config)
+    if spec == "pi":
+        return PIController(pi_gains(scenario), config)
+    if spec == "manual":
+        m = scenario.controller.manual
+        return ManualController(ManualProgram(tuple(m.start_s), tuple(m.rate_ml_per_h)), config)
+    return build_user_law(spec, config, params_for(spec, scenario.controller.law_params))
+
+
+def build_controller(scenario: Scenario, spec: str, gain_grid: GainGrid | None = None) -> Controller:
+    """A fresh controller running the law ``spec``, configured by ``scenario``.
 
     Closed-loop laws are wrapped in the safety supervisor (measurement checks, fallback) unless
     ``controller.safety.enabled`` is false; MANUAL is the operator's rate and is not supervised.
     """
-    grid = gain_grid
-    if kind == "lpv" and grid is None:
-        grid = load_gain_grid(gain_grid_path(scenario))
-    m = scenario.controller.manual
-    law = make_controller(
-        kind,
-        controller_config(scenario),
-        gain_grid=grid,
-        pi_gains=pi_gains(scenario),
-        manual_program=ManualProgram(tuple(m.start_s), tuple(m.rate_ml_per_h)),
-    )
+    law = build_law(scenario, spec, gain_grid)
+    config = controller_config(scenario)
+    if spec == "manual":
+        return LawRunner(law, config, mode=ControllerMode.MANUAL, guard_non_finite=False)
+    runner = LawRunner(law, config)
     safety = scenario.controller.safety
-    if kind == "manual" or not safety.enabled:
-        return law
-    return SupervisedController(law, SafetyConfig(**safety.model_dump(exclude={"enabled"})))
+    if not safety.enabled:
+        return runner
+    return SupervisedController(runner, SafetyConfig(**safety.model_dump(exclude={"enabled"})))
 
 
 def control(controller: Controller, t_s: float, map_mmhg: float, reference_mmhg: float,

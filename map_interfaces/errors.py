@@ -82,3 +82,7 @@ def _is_numpy_real(value: Any) -> bool:
     except ImportError:  # pragma: no cover - numpy is a dependency
         return False
     return isinstance(value, np.integer | np.floating)
+
+
+class ControlLawError(RuntimeError):
+    """A control law raised while running; the message names the law, the time and the error."""

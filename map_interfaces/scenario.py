@@ -287,6 +287,9 @@ class ControllerSpec(_Model):
     gain_grid: str | None = None  # path; None = shipped default grid
     pi: PISpec = PISpec()
     manual: ManualSpec = ManualSpec()
+    #: Parameters of each law constructed as ``Class(config, **params)`` (every law but lpv, pi
+    #: and manual), keyed by its controller spec: ``{"smith-pi": {"lambda_s": 60.0}}``.
+    law_params: dict[str, dict[str, Any]] = {}
 
 
 class Scenario(_Model):
@@ -303,7 +306,10 @@ class Scenario(_Model):
     disturbances: list[Disturbance] = []
     noise: NoiseSpec = NoiseSpec()
     estimation: EstimationSpec = EstimationSpec()
-    controllers: list[Literal["lpv", "pi", "manual"]] = ["lpv", "pi"]
+    #: Control laws to run (lpv_controller_node.registry): built-in names, registered names,
+    #: ``package.module:ClassName`` or ``path/to/file.py:ClassName``.
+    controllers: list[Annotated[str, Field(min_length=1)]] = Field(default=["lpv", "pi"],
+                                                                   min_length=1)
     controller: ControllerSpec = ControllerSpec()
     faults: list[FaultSpec] = []
     expect: ExpectSpec | None = None

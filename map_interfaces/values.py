@@ -105,3 +105,5 @@ class PumpState(Enum):
 
 #: ``mode`` of a result row whose step went on without a controller answer (command timeout).
 NO_COMMAND = "no_command"
+#: ``mode`` of a result row commanded by an outside controller (its own modes are unknown).
+EXTERNAL = "external"

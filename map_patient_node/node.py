@@ -50,6 +50,11 @@ class PatientNode(Node):
         self.exit_on_complete = bool(declare(
             self, "exit_on_complete", True,
             "Exit when the runner reports the run finished [bool]."))
+        # an outside controller (minimal contract): known by its node name only, no token
+        self.external = str(declare(self, "commander_node", "", "Node name of an outside "
+                                    "controller whose commands the pump applies without a "
+                                    "commander token; '' = the shipped lpv_controller_node."))
+        self.commander = self.external or n.CONTROLLER_NODE
         self.add_on_set_parameters_callback(reject_changes)
         self.patient = build_patient(self.scenario)
         self.faults = build_faults(self.scenario, skip_process_level=True)
@@ -78,10 +83,9 @@ class PatientNode(Node):
         self.pub_pump = pub(DiagnosticArray, n.PUMP_STATUS_TOPIC, w.STEP_QOS)
         self.pub_alarm = pub(DiagnosticArray, n.ALARMS_TOPIC, w.EVENT_QOS)
         sub = self.create_subscription
-        self.sub_timeout = sub(JointState, n.COMMAND_TIMEOUT_TOPIC, self._on_timeout,
-                               w.RECORDER_QOS)
-        self.sub_ctrl_info = sub(DiagnosticArray, n.CONTROLLER_INFO_TOPIC,
-                                 self._on_controller_info, w.INFO_QOS)
+        self.sub_timeout = sub(JointState, n.COMMAND_TIMEOUT_TOPIC, self._on_timeout, w.RECORDER_QOS)
+        self.sub_ctrl_info = sub(DiagnosticArray, n.CONTROLLER_INFO_TOPIC, self._on_controller_info,
+                                 w.INFO_QOS)
         self.sub_step = sub(JointState, n.STEP_TOPIC, self._on_step, w.RECORDER_QOS)
         self.sub_rate = sub(JointState, n.INFUSION_TOPIC, self._on_rate, w.RECORDER_QOS)
         self.sub_runner = sub(DiagnosticArray, n.RUNNER_INFO_TOPIC, self._on_runner_info, w.INFO_QOS)
@@ -90,17 +94,18 @@ class PatientNode(Node):
     # --- readiness --------------------------------------------------------------------
     def missing_peers(self) -> list[str]:
         """What is not matched yet (empty when every writer has its readers)."""
-        both = (n.CONTROLLER_NODE, n.RUNNER_NODE)
+        both = (self.commander, n.RUNNER_NODE)
+        optional = (n.RUNNER_NODE,) if self.external else both  # the minimal contract reads map
         missing = missing_writers((
             (self, self.pub_map, n.MAP_TOPIC, both),
-            (self, self.pub_sched, n.SCHEDULING_TOPIC, both),
+            (self, self.pub_sched, n.SCHEDULING_TOPIC, optional),
             (self, self.pub_truth, n.TRUTH_TOPIC, (n.RUNNER_NODE,)),
-            (self, self.pub_pump, n.PUMP_STATUS_TOPIC, both)))
+            (self, self.pub_pump, n.PUMP_STATUS_TOPIC, optional)))
         if self.sub_step.get_publisher_count() < 1:
             missing.append(f"'{n.STEP_TOPIC}' writer (runner)")
         if self.sub_rate.get_publisher_count() < 1:
             missing.append(f"'{n.INFUSION_TOPIC}' writer (controller)")
-        if not self.commander_token:
+        if not self.commander_token and not self.external:
             missing.append(f"commander token ('{n.CONTROLLER_INFO_TOPIC}')")
         return missing
 
@@ -137,7 +142,8 @@ class PatientNode(Node):
                 self._on_rate(m)
 
     def _on_rate(self, msg: JointState) -> None:
-        if msg.header.frame_id != self.commander_token or not self.commander_token:
+        if not self.external and (msg.header.frame_id != self.commander_token
+                                  or not self.commander_token):
             self.unverified.append(msg)  # judged when its step is actuated (_reject_unverified)
             return
         ns, current = w.header_ns(msg), self.k * self.h_ns
@@ -207,28 +213,23 @@ class PatientNode(Node):
         for a in decision.alarms:
             self.pub_alarm.publish(w.encode_alarm(ns, AlarmEvent(
                 a.kind.value, a.priority.value, a.t_s, w.PUMP_STATUS_NAME, a.message)))
-            text = f"t = {a.t_s:g} s: {a.kind.value}: {a.message}"
-            if a.priority is AlarmPriority.HIGH:
-                self.get_logger().error(text)
-            else:
-                self.get_logger().warn(text)
+            log = self.get_logger().error if a.priority is AlarmPriority.HIGH \
+                else self.get_logger().warn
+            log(f"t = {a.t_s:g} s: {a.kind.value}: {a.message}")
 
     def _reject_unverified(self, ns: int, t_s: float) -> None:
         """Commands for steps up to ``ns`` whose token was never announced come from an intruder."""
-        keep = []
-        for m in self.unverified:
-            if w.header_ns(m) <= ns:
-                self.n_intruder_msgs += 1
-                self.pump.intruder(t_s, f"sender frame_id {m.header.frame_id!r}")
-            else:
-                keep.append(m)
-        self.unverified = keep
+        due = [m for m in self.unverified if w.header_ns(m) <= ns]
+        self.unverified = [m for m in self.unverified if w.header_ns(m) > ns]
+        for m in due:
+            self.n_intruder_msgs += 1
+            self.pump.intruder(t_s, f"sender frame_id {m.header.frame_id!r}")
 
     def _check_commanders(self, t_s: float) -> None:
         """Graph check: every publisher of the command topic must be our controller."""
         infos = self.get_publishers_info_by_topic(self.resolve_topic_name(n.INFUSION_TOPIC))
         others = [i for i in infos if (i.node_name, i.node_namespace)
-                  != (n.CONTROLLER_NODE, self.get_namespace())]
+                  != (self.commander, self.get_namespace())]
         for info in others:
             gid = bytes(info.endpoint_gid).hex()
             who = commander_label(info.node_namespace, info.node_name, gid)

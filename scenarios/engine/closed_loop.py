@@ -13,9 +13,10 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
-from lpv_controller_node.control import Controller, ControlOutput
 from lpv_controller_node.gain_grid import GainGrid
+from lpv_controller_node.law import Controller, ControlOutput
 from lpv_controller_node.step import build_controller, control, drain_alarms
+from map_interfaces.errors import ControlLawError
 from map_interfaces.lifecycle import Stopped
 from map_interfaces.scenario import Scenario
 from map_interfaces.values import SchedulingParameters
@@ -140,6 +141,8 @@ def simulate(scenario: Scenario, controller_kind: str, *, gain_grid: GainGrid | 
     except Stopped as stop:
         return SimulationResult(scenario, controller_kind, records, False, stop.reason,
                                 stop.exit_code)
+    except ControlLawError as exc:
+        return SimulationResult(scenario, controller_kind, records, False, str(exc), 1)
     except KeyboardInterrupt:
         return SimulationResult(scenario, controller_kind, records, False, "interrupted (SIGINT)",
                                 130)

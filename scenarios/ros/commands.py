@@ -6,26 +6,46 @@
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 from pathlib import Path
+from typing import Any
+
+from lpv_controller_node.registry import canonical, slug
+from map_interfaces.scenario import load_scenario
+from scenarios.engine.law_options import add_law_arguments, law_params, with_law_params
 
 DEMO_SCENARIOS = ("paper_tracking", "paper_disturbance_noise", "paper_delay_underestimate")
+DEMO_CONTROLLERS = ("lpv", "pi", "smith-pi")
+
+
+def _overrides(scenario_name: str, controller: str | None, args: argparse.Namespace,
+               **fields: Any) -> tuple[str, dict[str, Any]]:
+    """The law to run and the scenario overrides (fields, the law's parameters)."""
+    scenario = load_scenario(scenario_name)
+    kind = canonical(controller or scenario.controllers[0])
+    with_params = with_law_params(scenario, law_params(args, [kind]))
+    overrides = {k: v for k, v in fields.items() if v is not None}
+    if with_params is not scenario:
+        overrides["controller"] = with_params.controller.model_dump(mode="json")
+    return kind, overrides
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from scenarios.ros.harness import run_scenario
 
-    overrides: dict[str, object] = {}
-    if args.duration_s is not None:
-        overrides["duration_s"] = args.duration_s
-    if args.seed is not None:
-        overrides["seed"] = args.seed
+    kind, overrides = _overrides(args.scenario, args.controller, args,
+                                 duration_s=args.duration_s, seed=args.seed)
+    external = {}
+    if args.external_controller:
+        external = {"external_controller": args.external_controller,
+                    "external_command": shlex.split(args.external_command or "")}
     print(f"map-testbed run: {args.scenario} in 3 processes -> {args.out}", file=sys.stderr)
-    result = run_scenario(args.scenario, args.out, controller=args.controller,
+    result = run_scenario(args.scenario, args.out, controller=kind,
                           scenario_overrides=overrides or None, namespace=args.namespace,
                           real_time_factor=args.real_time_factor,
                           watchdog_timeout_s=args.watchdog_timeout_s, record=not args.no_record,
-                          timeout_s=args.timeout_s)
+                          timeout_s=args.timeout_s, **external)
     if result.ok:
         print(f"map-testbed run: complete in {result.wall_s:.1f} s wall (ROS domain "
               f"{result.domain_id}) -> {result.out_dir}")
@@ -53,15 +73,16 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     failures = 0
+    controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
     for name in DEMO_SCENARIOS:
         dirs = []
-        for kind in ("lpv", "pi"):
-            run_dir = out / name / kind
-            overrides = {"duration_s": args.duration_s} if args.duration_s else None
+        for spec in controllers:
+            kind, overrides = _overrides(name, spec, args, duration_s=args.duration_s)
+            run_dir = out / name / slug(kind)
             print(f"map-testbed demo: {name} / {kind} (3 processes) ...", file=sys.stderr,
                   flush=True)
-            result = run_scenario(name, run_dir, controller=kind, scenario_overrides=overrides,
-                                  timeout_s=args.timeout_s)
+            result = run_scenario(name, run_dir, controller=kind,
+                                  scenario_overrides=overrides or None, timeout_s=args.timeout_s)
             if result.returncode > 128:  # a stop signal: the demo stops with it
                 print(f"map-testbed demo: {name} / {kind}: {result.message}", file=sys.stderr)
                 return result.returncode
@@ -73,7 +94,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
             print(f"  done in {result.wall_s:.1f} s -> {run_dir}", file=sys.stderr)
             dirs.append(run_dir)
         if dirs:
-            for p in write_comparison(dirs, out / name, title=f"{name}: LPV vs PI (ROS 2)"):
+            title = f"{name}: {' vs '.join(slug(c) for c in controllers)} (ROS 2)"
+            for p in write_comparison(dirs, out / name, title=title):
                 print(p)
     return 1 if failures else 0
 
@@ -87,8 +109,17 @@ def add_subcommands(subparsers: argparse._SubParsersAction) -> None:  # type: ig
                     "recording.mcap, logs/). Exits non-zero with a message if a node dies.")
     p.add_argument("scenario", help="scenario YAML file or shipped name (e.g. paper_tracking)")
     p.add_argument("--out", required=True, help="result folder")
-    p.add_argument("--controller", choices=["lpv", "pi", "manual"],
-                   help="control law (default: the scenario's first controller)")
+    p.add_argument("--controller", metavar="SPEC",
+                   help="control law the controller node hosts: lpv, pi, manual, smith-pi, ... "
+                        "(map-testbed controllers), package.module:Class or file.py:Class "
+                        "(default: the scenario's first controller)")
+    add_law_arguments(p)
+    p.add_argument("--external-controller", metavar="NODE",
+                   help="an outside controller node (the minimal contract, docs/controllers.md) "
+                        "commands the pump instead of lpv_controller_node; NODE is its node name")
+    p.add_argument("--external-command", metavar="CMD",
+                   help="with --external-controller: the command that starts it (run in the "
+                        "bed's ROS domain, stopped with the run); without: start it yourself")
     p.add_argument("--duration-s", type=float, help="override the scenario duration [s]")
     p.add_argument("--seed", type=int, help="override the scenario seed")
     p.add_argument("--namespace", default="", help="ROS namespace of the bed, e.g. /bed2")
@@ -120,11 +151,15 @@ def add_subcommands(subparsers: argparse._SubParsersAction) -> None:  # type: ig
                    help="how long to wait for a publisher of TOPIC [s] (default 30)")
     p.set_defaults(func=_cmd_echo)
 
-    p = subparsers.add_parser("demo", help="the paper's three scenarios, LPV vs PI, over ROS 2",
+    p = subparsers.add_parser("demo", help="the paper's three scenarios, each controller, over ROS 2",
                               description="Run paper_tracking, paper_disturbance_noise and "
-                                          "paper_delay_underestimate with LPV and PI, each in "
-                                          "three processes, and write comparison figures.")
+                                          "paper_delay_underestimate with each controller, each "
+                                          "in three processes, and write comparison figures.")
     p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--controllers", default=",".join(DEMO_CONTROLLERS),
+                   help=f"comma list of control laws (default: {','.join(DEMO_CONTROLLERS)})")
+    p.add_argument("--law-params", metavar="FILE",
+                   help="YAML mapping controller spec -> {parameter: value}")
     p.add_argument("--duration-s", type=float, help="shorten every scenario [s]")
     p.add_argument("--timeout-s", type=float, default=None, help="wall-time limit per run")
     p.set_defaults(func=_cmd_demo)

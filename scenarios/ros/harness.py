@@ -124,7 +124,8 @@ class Harness:
                  watchdog_timeout_s: float = 10.0, ready_timeout_s: float = 60.0,
                  record: bool = True, plots: bool = True,
                  extra_env: dict[str, str] | None = None,
-                 command_grace_s: float | None = None) -> None:
+                 command_grace_s: float | None = None, external_controller: str = "",
+                 external_command: list[str] | None = None) -> None:
         self.out_dir = Path(out_dir).resolve()
         self.log_dir = self.out_dir / "logs"
         base = load_scenario(scenario)
@@ -137,8 +138,11 @@ class Harness:
         self.process_faults = [f for f in self.scenario.faults if f.process_level]
         if command_grace_s is None:
             command_grace_s = 0.3 if self.process_faults else 0.0
+        self.external = external_controller
+        self.external_command = list(external_command or [])
         self.runner_params: dict[str, Any] = {
-            "out_dir": str(self.out_dir), "control_law": self.controller,
+            "out_dir": str(self.out_dir), "external_controller": external_controller,
+            "control_law": "" if external_controller else self.controller,
             "real_time_factor": float(real_time_factor),
             "watchdog_timeout_s": float(watchdog_timeout_s),
             "ready_timeout_s": float(ready_timeout_s), "record": record, "plots": plots,
@@ -177,6 +181,8 @@ class Harness:
             values[sp.path] = sp.none_as if cur is None else cur
         if node == CONTROLLER_NODE:
             values["control_law"] = self.controller
+        if node == PATIENT_NODE:
+            values["commander_node"] = self.external
         if node == RUNNER_NODE:
             values.update(self.runner_params)
         values.update(self.node_params.get(node, {}))
@@ -197,6 +203,8 @@ class Harness:
         return files
 
     def command(self, node: str, params_file: Path) -> list[str]:
+        if node == CONTROLLER_NODE and self.external:
+            return self.external_command  # an outside controller: the user's command line
         cmd = [sys.executable, "-m", MODULES[node], "--ros-args", "--params-file",
                str(params_file)]
         if self.namespace:
@@ -217,8 +225,11 @@ class Harness:
     def start(self) -> Harness:
         files = self._files = self.write_params()
         self._t0 = time.monotonic()
-        for node in (PATIENT_NODE, CONTROLLER_NODE):
-            self._spawn(node, files[node], node)
+        self._spawn(PATIENT_NODE, files[PATIENT_NODE], PATIENT_NODE)
+        if not self.external:
+            self._spawn(CONTROLLER_NODE, files[CONTROLLER_NODE], CONTROLLER_NODE)
+        elif self.external_command:
+            self._spawn(CONTROLLER_NODE, files[CONTROLLER_NODE], self.external)
         if self.process_faults:
             self.events_file.write_text("", encoding="utf-8")
             agent_params = self.log_dir / f"{FAULT_AGENT_NODE}.params.yaml"
@@ -250,7 +261,7 @@ class Harness:
 
     def _expected_exit(self, node: str) -> bool:
         """The controller was killed on purpose (controller_restart) and not restarted yet."""
-        if node != CONTROLLER_NODE:
+        if node != CONTROLLER_NODE or node not in self.procs:
             return False
         n_restart = sum(f.kind == "controller_restart" for f in self.process_faults)
         return self.restarts < n_restart and self.procs[CONTROLLER_NODE].poll() == -signal.SIGKILL
@@ -276,6 +287,8 @@ class Harness:
         while runner.poll() is None:
             self._poll_events()
             for node in (PATIENT_NODE, CONTROLLER_NODE):
+                if node not in self.procs:
+                    continue  # an outside controller the user started
                 code = self.procs[node].poll()
                 if code not in (None, 0) and dead_node is None and not self._expected_exit(node):
                     dead_node, dead_since = (node, code), time.monotonic()
@@ -292,7 +305,7 @@ class Harness:
                 return self._result(124, f"timed out after {timeout_s:g} s", dead_node)
             time.sleep(0.02)
         end = time.monotonic() + 5.0
-        for node in (PATIENT_NODE, CONTROLLER_NODE):
+        for node in (n for n in (PATIENT_NODE, CONTROLLER_NODE) if n in self.procs):
             with contextlib.suppress(subprocess.TimeoutExpired):
                 self.procs[node].wait(max(end - time.monotonic(), 0.01))
             code = self.procs[node].poll()

@@ -13,8 +13,6 @@ import sys
 import time
 from typing import Any
 
-from map_interfaces import names as n
-from map_interfaces import wire as w
 from map_interfaces.units import pa_to_mmhg
 
 
@@ -120,6 +118,26 @@ def list_topics(wait_s: float = 2.0, verbose: bool = False) -> int:
         rclpy.try_shutdown()
 
 
+def choose_qos(offered: list[Any]) -> Any:
+    """A subscription QoS that matches every publisher, as ``ros2 topic echo`` chooses it.
+
+    Reliable if every publisher is reliable, else best effort; transient local if every
+    publisher is (so a late console gets the latched samples: the mode transitions and alarms
+    so far), else volatile; keep last with the largest publisher depth (at least 10).
+    """
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    reliable = bool(offered) and all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
+    latched = bool(offered) and all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                                    for q in offered)
+    depth = max([10, *(int(q.depth) for q in offered if q.history == HistoryPolicy.KEEP_LAST)])
+    return QoSProfile(depth=depth, history=HistoryPolicy.KEEP_LAST,
+                      reliability=ReliabilityPolicy.RELIABLE if reliable
+                      else ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL if latched
+                      else DurabilityPolicy.VOLATILE)
+
+
 def echo(topic: str, once: bool = False, count: int = 0, timeout_s: float = 0.0,
          type_wait_s: float = 30.0, out: Any = None) -> int:
     """Print messages of ``topic`` as YAML until Ctrl-C, ``--once`` or ``count`` messages."""
@@ -142,10 +160,7 @@ def echo(topic: str, once: bool = False, count: int = 0, timeout_s: float = 0.0,
                     return 1
                 ex.spin_once(timeout_sec=0.1)
         msg_type = _msg_class(type_name)
-        latched = fq.endswith("/info")
-        qos = w.RECORDER_INFO_QOS if latched else w.RECORDER_QOS
-        if fq == n.CLOCK_TOPIC:
-            qos = w.CLOCK_QOS
+        qos = choose_qos([i.qos_profile for i in node.get_publishers_info_by_topic(fq)])
         seen = [0]
         limit = 1 if once else count
 

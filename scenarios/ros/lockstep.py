@@ -17,13 +17,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from lpv_controller_node.control import ControlOutput
+from lpv_controller_node.law import ControlOutput
 from map_interfaces import names as n
 from map_interfaces.errors import ScenarioError
 from map_interfaces.messages import ControllerInfo, PatientInfo
 from map_interfaces.scenario import Scenario, parse_scenario
 from map_interfaces.stamps import stamp_to_s
-from map_interfaces.values import NO_COMMAND, ControllerMode
+from map_interfaces.values import EXTERNAL, NO_COMMAND, ControllerMode
 from map_patient_node.patient import Measurement
 from scenarios.engine.closed_loop import StepRecord, make_record
 from scenarios.engine.results import ResultWriter
@@ -57,6 +57,8 @@ RUNNER_SETTINGS: tuple[tuple[str, object, str, float | None, float | None], ...]
     ("command_grace_s", 0.0, "Wall time to wait for the controller's command before the step goes "
      "on without one (the pump's watchdog decides); 0 = a silent controller fails the run [s].",
      0.0, 3600.0),
+    ("external_controller", "", "Node name of an outside controller that follows the minimal "
+     "contract (docs/controllers.md); '' = the shipped lpv_controller_node.", None, None),
 )
 
 
@@ -72,18 +74,30 @@ class RunnerSettings:
     record: bool
     plots: bool
     command_grace_s: float
+    external_controller: str
 
 
 class RunFailed(RuntimeError):
     """The run cannot go on; the message names the node and the step."""
 
 
-class Answers:
-    """Decoded answers by topic and step stamp; answers for steps already written are dropped."""
+#: What a step waits for when an outside controller (minimal contract) commands the pump: the
+#: patient's answers only; the command is the one the pump applied (``pump/status``).
+EXTERNAL_ANSWERS = tuple((t, o) for t, o in ANSWERS if t not in CONTROL_TOPICS)
 
-    def __init__(self, scenario: Scenario, period_ns: int) -> None:
+
+class Answers:
+    """Decoded answers by topic and step stamp; answers for steps already written are dropped.
+
+    ``external`` (the minimal contract): no ``controller/status``, and the row's command is the
+    one the pump reports it received (the pump identifies its commander on the graph).
+    """
+
+    def __init__(self, scenario: Scenario, period_ns: int, external: bool = False) -> None:
         self.scenario = scenario
         self.h_ns = period_ns
+        self.external = external
+        self.expected = EXTERNAL_ANSWERS if external else ANSWERS
         self.store: dict[str, dict[int, Any]] = {t: {} for t, _ in ANSWERS}
         self.now_ns = 0
 
@@ -93,7 +107,7 @@ class Answers:
 
     def missing(self, ns: int, timed_out: bool = False) -> list[tuple[str, str]]:
         """(topic, owner) still missing for step ``ns``; after a command timeout, the patient's."""
-        return [(topic, owner) for topic, owner in ANSWERS if ns not in self.store[topic]
+        return [(topic, owner) for topic, owner in self.expected if ns not in self.store[topic]
                 and not (timed_out and topic in CONTROL_TOPICS)]
 
     def done(self, ns: int) -> None:
@@ -113,7 +127,12 @@ class Answers:
                            truth.tau_s)
         command, status = a[n.INFUSION_TOPIC].get(ns), a[n.CONTROLLER_STATUS_TOPIC].get(ns)
         answered = not timed_out and command is not None and status is not None
-        if command is not None and status is not None and not timed_out:
+        if self.external:
+            answered = math.isfinite(pump.commanded_ml_per_h)
+            out = ControlOutput(meas.t_s, pump.commanded_ml_per_h if answered
+                                else pump.delivered_ml_per_h, ControllerMode.AUTO,
+                                u_a_ml_per_h=math.nan, x_e_mmhg_s=math.nan)
+        elif command is not None and status is not None and not timed_out:
             out = ControlOutput(meas.t_s, command.rate_ml_per_h, ControllerMode(status.mode),
                                 u_a_ml_per_h=status.u_a_ml_per_h, x_e_mmhg_s=status.x_e_mmhg_s,
                                 saturated=status.saturated,
@@ -123,20 +142,27 @@ class Answers:
             out = ControlOutput(meas.t_s, pump.delivered_ml_per_h, ControllerMode.STOPPED,
                                 u_a_ml_per_h=math.nan, x_e_mmhg_s=math.nan,
                                 measurement_valid=False)
-        alarms = "|".join(x for x in (status.alarms if answered and status else "", pump.alarms)
-                          if x)
+        alarms = "|".join(x for x in (status.alarms if answered and status and not self.external
+                                      else "", pump.alarms) if x)
         rec = make_record(meas, rho_hat, reference_mmhg, out, map_mmhg=sample.map_mmhg,
                           map_stamp_s=stamp_to_s(sample.stamp_ns, h, self.h_ns),
                           delivered_ml_per_h=pump.delivered_ml_per_h,
                           faults=pump.faults, alarms=alarms)
-        return rec if answered else dataclasses.replace(rec, mode=NO_COMMAND)
+        if not answered:
+            return dataclasses.replace(rec, mode=NO_COMMAND)
+        return dataclasses.replace(rec, mode=EXTERNAL) if self.external else rec
 
 
-def effective_scenario(runner: Scenario, patient: PatientInfo, controller: ControllerInfo,
+def effective_scenario(runner: Scenario, patient: PatientInfo, controller: ControllerInfo | None,
                        expected_kind: str = "") -> tuple[Scenario, str]:
-    """The run's scenario: the runner's timeline + the patient's and controller's own sections."""
+    """The run's scenario: the runner's timeline + the patient's and controller's own sections.
+
+    With no controller info (an outside controller) the controller section is the runner's and
+    the kind is ``expected_kind`` (the outside node's name).
+    """
     data = runner.model_dump(mode="json")
-    pdoc, cdoc = json.loads(patient.scenario_json), json.loads(controller.scenario_json)
+    pdoc = json.loads(patient.scenario_json)
+    cdoc = json.loads(controller.scenario_json) if controller is not None else data
     for name, other in ((n.PATIENT_NODE, pdoc), (n.CONTROLLER_NODE, cdoc)):
         if other["control_period_s"] != data["control_period_s"]:
             raise RunFailed(f"{name} uses control_period_s = {other['control_period_s']} s, "
@@ -146,7 +172,7 @@ def effective_scenario(runner: Scenario, patient: PatientInfo, controller: Contr
         data[key] = pdoc[key]
     for key in CONTROLLER_SECTIONS:
         data[key] = cdoc[key]
-    kind = controller.controller or "?"
+    kind = (controller.controller or "?") if controller is not None else expected_kind
     if expected_kind and kind != expected_kind:
         raise RunFailed(f"{n.CONTROLLER_NODE} runs {kind!r}, the runner expects {expected_kind!r}")
     if pdoc.get("faults") != data.get("faults"):

@@ -11,6 +11,7 @@ steps. SIGINT or SIGTERM flushes the recording and marks the folder incomplete.
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import time
 from typing import Any
@@ -56,8 +57,7 @@ _EVENTS = (n.CONTROLLER_MODE_TOPIC, n.ALARMS_TOPIC, n.OPERATOR_TOPIC)
 
 
 class RunnerNode(Node):
-    def __init__(self, **kwargs: Any) -> None:
-        # The runner *is* the time source: its clock is set directly at each step.
+    def __init__(self, **kwargs: Any) -> None:  # the runner's clock is set at each step
         super().__init__(n.RUNNER_NODE, **kwargs)
         self._ros_clock = self.get_clock()
         self._ros_clock._set_ros_time_is_active(True)  # type: ignore[attr-defined]
@@ -67,7 +67,8 @@ class RunnerNode(Node):
                                           for name, default, text, lo, hi in RUNNER_SETTINGS})
         self.n_command_timeouts = 0
         self.h_ns = period_ns(self.scenario.control_period_s)
-        self.answers = Answers(self.scenario, self.h_ns)
+        self.external = self.settings.external_controller  # '' = the shipped controller node
+        self.answers = Answers(self.scenario, self.h_ns, external=bool(self.external))
         self.infos: dict[str, Any] = {}
         self.info_levels: dict[str, int] = {}
         self.recording = RunRecording(self.resolve_topic_name)
@@ -126,17 +127,18 @@ class RunnerNode(Node):
 
     # --- phases -----------------------------------------------------------------------
     def _missing_ready(self) -> list[str]:
+        owners = (n.PATIENT_NODE,) if self.external else (n.PATIENT_NODE, n.CONTROLLER_NODE)
         missing = [f"{o} ({self.infos[o].state if o in self.infos else 'not seen'})"
-                   for o in (n.PATIENT_NODE, n.CONTROLLER_NODE)
-                   if o not in self.infos or self.infos[o].state != "ready"]
+                   for o in owners if o not in self.infos or self.infos[o].state != "ready"]
         agent = any(f.process_level for f in self.scenario.faults)  # the fault agent follows /clock
+        commander = self.external or n.CONTROLLER_NODE
         missing += missing_writers(
-            [(self, self.pub_step, n.STEP_TOPIC, (n.PATIENT_NODE, n.CONTROLLER_NODE)),
+            [(self, self.pub_step, n.STEP_TOPIC, (n.PATIENT_NODE, commander)),
              (self, self.pub_timeout, n.COMMAND_TIMEOUT_TOPIC, (n.PATIENT_NODE,))]
             + [(self, self.pub_clock, n.CLOCK_TOPIC, (n.FAULT_AGENT_NODE,))] * agent)
         missing += [f"'{topic}' writer ({owner})"
                     for sub, (topic, owner) in zip(self.subs, ANSWERS, strict=True)
-                    if sub.get_publisher_count() < 1]
+                    if sub.get_publisher_count() < 1 and (topic, owner) in self.answers.expected]
         return missing
 
     def _wait_ready(self, executor: Any) -> None:
@@ -172,6 +174,7 @@ class RunnerNode(Node):
             deadline, timed_out = started + cfg.watchdog_timeout_s, False
             while missing := self.answers.missing(ns, timed_out):
                 executor.spin_once(timeout_sec=0.01 if cfg.command_grace_s else 0.05)
+                self._check_node_errors()  # a node that failed says so at once (latched info)
                 now = time.monotonic()
                 if (cfg.command_grace_s > 0 and not timed_out and now - started > cfg.command_grace_s
                         and controller_silent(missing)):
@@ -183,7 +186,6 @@ class RunnerNode(Node):
                     deadline = now + cfg.watchdog_timeout_s
                     continue
                 if now > deadline:
-                    self._check_node_errors()
                     raise RunFailed(diagnose(k, h, cfg.watchdog_timeout_s, missing, lambda t:
                                              self.count_publishers(self.resolve_topic_name(t))))
             self.writer.add(self.answers.record(ns, reference, timed_out))
@@ -195,11 +197,12 @@ class RunnerNode(Node):
         """The runner's body: wait for the nodes, run every step, finish; exit code."""
         log = self.get_logger()
         try:
-            log.info(f"waiting for {n.PATIENT_NODE} and {n.CONTROLLER_NODE} "
+            log.info(f"waiting for {n.PATIENT_NODE} and {self.external or n.CONTROLLER_NODE} "
                      f"(namespace {self.get_namespace()})")
             self._wait_ready(executor)
-            scenario, kind = effective_scenario(self.scenario, self.infos[n.PATIENT_NODE],
-                                                self.infos[n.CONTROLLER_NODE], self.settings.control_law)
+            scenario, kind = effective_scenario(
+                self.scenario, self.infos[n.PATIENT_NODE], self.infos.get(n.CONTROLLER_NODE)
+                if not self.external else None, self.external or self.settings.control_law)
             self.writer = open_result_writer(self.settings, scenario, kind, self.get_namespace())
             out = self.writer.out_dir
             self.recording.start(out / "recording.mcap" if self.settings.record else None)
@@ -224,13 +227,10 @@ class RunnerNode(Node):
 
     def finish(self, executor: Any, complete: bool, reason: str) -> None:
         """Flush the recording, finalize the folder, tell the nodes, give them time to leave."""
-        state = final_state(complete, reason)
         rows = self.writer.rows if self.writer is not None else 0
-        try:
-            self._publish_info(w.LEVEL_OK if complete else w.LEVEL_ERROR,
-                               RunnerInfo(state, self.scenario.name, reason, rows))
-        except Exception:  # context already shut down
-            pass
+        with contextlib.suppress(Exception):  # the context may be shut down already
+            self._publish_info(w.LEVEL_OK if complete else w.LEVEL_ERROR, RunnerInfo(
+                final_state(complete, reason), self.scenario.name, reason, rows))
         self.recording.close()
         if self.writer is not None:
             self.writer.finalize(complete, reason, plots=self.settings.plots)

@@ -27,20 +27,21 @@ import sys
 import time
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from lpv_controller_node.control import CONTROLLER_KINDS
 from lpv_controller_node.gain_grid import GainGrid, load_gain_grid
+from lpv_controller_node.registry import fingerprint, resolve, slug
 from lpv_controller_node.step import gain_grid_path
-from map_interfaces.errors import CohortError, GainGridError
+from map_interfaces.errors import CohortError, ControlLawError, ControllerConfigError, GainGridError
 from map_interfaces.scenario import Scenario, load_scenario, parse_scenario
 from map_patient_node.step import patient_coefficients
 from scenarios.engine.closed_loop import simulate
+from scenarios.engine.law_options import with_law_params
 from scenarios.engine.metrics import compute_metrics
 from scenarios.studies.envelope import DesignEnvelope, design_envelope, exposure_flags
 
@@ -75,8 +76,10 @@ COMPARED_METRICS = (
 class CohortSpec:
     """What a cohort study runs: ``n_patients`` x ``scenarios`` x ``controllers``.
 
-    ``scenarios`` are shipped scenario names or YAML paths; ``seed`` is the cohort seed (it
-    replaces each scenario's seed); ``duration_s`` optionally shortens every run [s].
+    ``scenarios`` are shipped scenario names or YAML paths; ``controllers`` control-law specs
+    (lpv_controller_node.registry); ``seed`` is the cohort seed (it replaces each scenario's
+    seed); ``duration_s`` optionally shortens every run [s]; ``law_params`` are merged into each
+    scenario's ``controller.law_params``.
     """
 
     scenarios: tuple[str, ...] = DEFAULT_SCENARIOS
@@ -84,6 +87,7 @@ class CohortSpec:
     controllers: tuple[str, ...] = ("lpv", "pi")
     seed: int = 0
     duration_s: float | None = None
+    law_params: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if isinstance(self.n_patients, bool) or not isinstance(self.n_patients, int) \
@@ -96,9 +100,10 @@ class CohortSpec:
         if not self.controllers:
             raise CohortError("controllers: at least one controller is required")
         for c in self.controllers:
-            if c not in CONTROLLER_KINDS:
-                raise CohortError(f"controllers: unknown controller {c!r} "
-                                  f"(choose from {', '.join(CONTROLLER_KINDS)})")
+            try:
+                resolve(c)
+            except ControllerConfigError as exc:
+                raise CohortError(f"controllers: {exc}") from None
         if len(set(self.controllers)) != len(self.controllers):
             raise CohortError(f"controllers: duplicate entries in {list(self.controllers)}")
         if self.duration_s is not None and not (math.isfinite(self.duration_s) and self.duration_s > 0):
@@ -131,7 +136,8 @@ def grid_fingerprint(grid: GainGrid) -> str:
 
 def task_hash(scenario: Scenario, controller: str, grid_sha: str | None) -> str:
     doc = {"schema": RECORD_SCHEMA, "scenario": scenario.model_dump(mode="json"),
-           "controller": controller, "gain_grid": grid_sha if controller == "lpv" else None}
+           "controller": controller, "gain_grid": grid_sha if controller == "lpv" else None,
+           "law_source": fingerprint(controller)}
     return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
 
 
@@ -208,7 +214,8 @@ def run_task(scenario: Scenario, controller: str, grid: GainGrid | None, thash: 
     spec = scenario.patient
     record: dict[str, Any] = {
         "schema": RECORD_SCHEMA, "task_hash": thash, "scenario": scenario.name,
-        "controller": controller, "patient": spec.cohort_index, "seed": scenario.seed,
+        "controller": slug(controller), "controller_spec": controller,
+        "patient": spec.cohort_index, "seed": scenario.seed,
         "coefficients": asdict(patient_coefficients(scenario)),
     }
     try:
@@ -216,7 +223,7 @@ def run_task(scenario: Scenario, controller: str, grid: GainGrid | None, thash: 
         record["complete"] = bool(result.complete and len(result.records) == scenario.n_steps)
         record["error"] = "" if record["complete"] else (result.reason or "incomplete")
         values = run_values(series_of(result.records), scenario) if result.records else {}
-    except (ValueError, ArithmeticError) as exc:  # a patient the model rejects: recorded, not fatal
+    except (ValueError, ArithmeticError, ControlLawError) as exc:  # recorded, not fatal
         record.update(complete=False, error=f"{type(exc).__name__}: {exc}")
         values = {}
     record["values"] = {k: (None if not math.isfinite(v) else v) for k, v in values.items()}
@@ -227,7 +234,7 @@ def run_task(scenario: Scenario, controller: str, grid: GainGrid | None, thash: 
 # --- files -----------------------------------------------------------------------------------------
 
 def task_path(out_dir: Path, scenario_name: str, controller: str, patient: int) -> Path:
-    return out_dir / "runs" / scenario_name / controller / f"p{patient:06d}.json"
+    return out_dir / "runs" / scenario_name / slug(controller) / f"p{patient:06d}.json"
 
 
 def write_json_atomic(path: Path, doc: Any) -> None:
@@ -298,7 +305,9 @@ def plan_tasks(spec: CohortSpec, out_dir: Path, grids: Mapping[str, GainGrid | N
     """All tasks of ``spec`` in a fixed order (scenario, patient, controller)."""
     tasks = []
     shas = {k: grid_fingerprint(g) if g is not None else None for k, g in grids.items()}
+    params = {k: dict(v) for k, v in spec.law_params.items()}
     for base in load_scenarios(spec.scenarios):
+        base = with_law_params(base, params)
         for i in range(spec.n_patients):
             sc = patient_scenario(base, i, spec.seed, duration_s=spec.duration_s)
             for c in spec.controllers:

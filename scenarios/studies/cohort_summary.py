@@ -1,10 +1,10 @@
 """Cohort statistics, summary (Markdown + JSON) and distribution plots from a per-patient table.
 
-Paired comparison: for each scenario and metric, patient ``i`` under LPV is compared with the same
-patient under PI. A metric that was not reached (NaN, e.g. never settled) counts as the worst value.
-LPV "beats" PI when its value is strictly better; ties (equal values, both unreached) are counted
-separately and are not wins. The win fraction ``wins / n`` gets a Wilson score interval
-(:func:`wilson_interval`, 95 % by default).
+Paired comparison: for each scenario, metric and controller, patient ``i`` under the controller
+is compared with the same patient under the PI baseline. A metric that was not reached (NaN, e.g.
+never settled) counts as the worst value. A controller "beats" the PI when its value is strictly
+better; ties (equal values, both unreached) are counted separately and are not wins. The win
+fraction ``wins / n`` gets a Wilson score interval (:func:`wilson_interval`, 95 % by default).
 """
 
 from __future__ import annotations
@@ -48,23 +48,25 @@ def wilson_interval(successes: int, n: int, confidence: float = CONFIDENCE) -> t
 
 @dataclass(frozen=True)
 class PairedResult:
-    """LPV vs PI on one metric of one scenario, over ``n`` paired patients."""
+    """``controller`` vs ``baseline`` on one metric of one scenario, over ``n`` paired patients."""
 
     scenario: str
     metric: str
     label: str
     higher_is_better: bool
+    controller: str
+    baseline: str
     n: int
-    lpv_wins: int
+    wins: int
     ties: int
-    pi_wins: int
+    losses: int
     win_fraction: float
     ci_low: float
     ci_high: float
-    lpv_median: float
-    pi_median: float
-    lpv_not_reached: int
-    pi_not_reached: int
+    median: float
+    baseline_median: float
+    not_reached: int
+    baseline_not_reached: int
 
 
 def _worst(values: np.ndarray, higher_is_better: bool) -> np.ndarray:
@@ -92,7 +94,8 @@ def paired_comparison(df: pd.DataFrame, metrics: Sequence[MetricSpec] = COMPARED
             n = len(common)
             lo, hi = wilson_interval(wins, n)
             out.append(PairedResult(
-                scenario, m.name, m.label, m.higher_is_better, n, wins, n - wins - losses, losses,
+                scenario, m.name, m.label, m.higher_is_better, a, b, n, wins, n - wins - losses,
+                losses,
                 wins / n if n else math.nan, lo, hi,
                 float(np.nanmedian(x)) if np.isfinite(x).any() else math.nan,
                 float(np.nanmedian(y)) if np.isfinite(y).any() else math.nan,
@@ -150,14 +153,25 @@ def _ids(ids: Sequence[int], limit: int = 25) -> str:
 
 
 def win_table_md(results: Sequence[PairedResult]) -> list[str]:
-    lines = [f"| scenario | metric | LPV median | PI median | n/r (LPV / PI) | LPV beats PI | ties | "
-             f"win fraction [{CONFIDENCE:.0%} Wilson CI] |", "|---|---|---|---|---|---|---|---|"]
+    lines = [f"| scenario | metric | controller | its median | PI median | n/r (it / PI) | "
+             f"beats PI | ties | win fraction [{CONFIDENCE:.0%} Wilson CI] |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         lines.append(f"| {r.scenario} | {r.label}{' (higher better)' if r.higher_is_better else ''} | "
-                     f"{_f(r.lpv_median)} | {_f(r.pi_median)} | {r.lpv_not_reached} / "
-                     f"{r.pi_not_reached} | {r.lpv_wins}/{r.n} | {r.ties} | "
+                     f"{r.controller} | {_f(r.median)} | {_f(r.baseline_median)} | "
+                     f"{r.not_reached} / {r.baseline_not_reached} | {r.wins}/{r.n} | {r.ties} | "
                      f"{r.win_fraction:.2f} [{r.ci_low:.2f}, {r.ci_high:.2f}] |")
     return lines
+
+
+def all_paired(df: pd.DataFrame, baseline: str = "pi",
+               metrics: Sequence[MetricSpec] = COMPARED_METRICS) -> list[PairedResult]:
+    """Every controller of the table against ``baseline``, scenario by scenario."""
+    if baseline not in set(df["controller"]):
+        return []
+    others = sorted(c for c in df["controller"].unique() if c != baseline)
+    results = [r for c in others for r in paired_comparison(df, metrics, a=c, b=baseline)]
+    return sorted(results, key=lambda r: (r.scenario, r.metric, others.index(r.controller)))
 
 
 def exposure_md(rows: Sequence[Mapping[str, Any]], envelopes: Mapping[str, DesignEnvelope]) -> list[str]:
@@ -274,13 +288,14 @@ def write_summary(df: pd.DataFrame, envelopes: Mapping[str, DesignEnvelope], out
         figures[str(scenario)] = p.name
     figures["rates"] = plot_rates(df, next(iter(envelopes.values())),
                                   fig_dir / f"{figure_prefix}rates.png").name
-    paired = paired_comparison(df) if {"lpv", "pi"} <= set(df["controller"]) else []
+    paired = all_paired(df)
     exposure = exposure_summary(df, envelopes)
     doc = _json_safe({
         "settings": dict(settings),
         "n_runs": len(df), "n_incomplete": int((~df["complete"]).sum()),
         "interval": f"Wilson score interval, {CONFIDENCE:.0%}, on the paired win fraction "
-                    "(LPV strictly better than PI on the same patient; ties are not wins)",
+                    "(the controller strictly better than the PI on the same patient; ties are "
+                    "not wins)",
         "paired": [asdict(r) for r in paired],
         "exposure": exposure,
         "envelopes": {k: {**asdict(v), "sources": dict(v.sources)} for k, v in envelopes.items()},
@@ -296,7 +311,8 @@ def write_summary(df: pd.DataFrame, envelopes: Mapping[str, DesignEnvelope], out
           f"{doc['n_incomplete']} incomplete. {doc['interval']}. n/r = not reached (counted as the "
           f"worst value in the comparison, left out of the medians).", ""]
     if paired:
-        md += [f"{h}# LPV vs PI, paired by patient", "", *win_table_md(paired), ""]
+        md += [f"{h}# Each controller vs the PI baseline, paired by patient", "",
+               *win_table_md(paired), ""]
     md += [f"{h}# Distributions", ""]
     for s, name in figures.items():
         if s != "rates":

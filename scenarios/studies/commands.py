@@ -13,8 +13,9 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from lpv_controller_node.control import CONTROLLER_KINDS
 from lpv_controller_node.gain_grid import load_gain_grid
+from lpv_controller_node.registry import available, canonical
+from scenarios.engine.law_options import add_law_arguments, law_params
 from scenarios.studies.cohort import DEFAULT_SCENARIOS, CohortSpec, run_cohort
 
 
@@ -55,9 +56,11 @@ def split_list(values: list[str] | None) -> list[str]:
 def cmd_cohort(args: argparse.Namespace) -> int:
     from scenarios.studies.cohort_summary import write_summary
 
+    controllers = tuple(canonical(c) for c in split_list([args.controllers]))
     spec = CohortSpec(scenarios=tuple(split_list(args.scenario) or DEFAULT_SCENARIOS),
-                      n_patients=args.patients, controllers=tuple(split_list([args.controllers])),
-                      seed=args.seed, duration_s=args.duration_s)
+                      n_patients=args.patients, controllers=controllers,
+                      seed=args.seed, duration_s=args.duration_s,
+                      law_params=law_params(args, controllers))
     grid = load_gain_grid(args.gain_grid) if args.gain_grid else None
     run = run_cohort(spec, args.out, workers=args.workers, scheduler=args.scheduler, gain_grid=grid,
                      in_process=args.in_process, progress=not args.quiet)
@@ -98,7 +101,9 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 def cmd_faults(args: argparse.Namespace) -> int:
     from scenarios.studies.fault_table import run_fault_table
 
-    outcomes = run_fault_table(args.out, ros=args.ros,
+    controllers = [canonical(c) for c in split_list([args.controllers])] or None
+    outcomes = run_fault_table(args.out, ros=args.ros, controllers=controllers,
+                               law_params=law_params(args, controllers or []),
                                progress=lambda what: print(f"... {what}", file=sys.stderr,
                                                            flush=True))
     for o in outcomes:
@@ -132,7 +137,9 @@ def add_subcommands(subparsers: argparse._SubParsersAction) -> None:  # type: ig
                         f"(default: {','.join(DEFAULT_SCENARIOS)})")
     p.add_argument("--patients", type=_positive_int, required=True, help="cohort size N (>= 1)")
     p.add_argument("--controllers", default="lpv,pi",
-                   help=f"comma list from {','.join(CONTROLLER_KINDS)} (default: lpv,pi)")
+                   help=f"comma list of laws: {','.join(available())} or "
+                        "package.module:Class / file.py:Class (default: lpv,pi)")
+    add_law_arguments(p)
     p.add_argument("--seed", type=_non_negative_int, default=0, help="cohort seed (default: 0)")
     p.add_argument("--out", required=True, help="output folder (resumable)")
     p.add_argument("--workers", type=_positive_int, default=2,
@@ -170,6 +177,9 @@ def add_subcommands(subparsers: argparse._SubParsersAction) -> None:  # type: ig
     p.add_argument("--ros", action="store_true",
                    help="run every fault scenario across three ROS 2 processes (process-level "
                         "faults always run that way)")
+    p.add_argument("--controllers", default="",
+                   help="comma list of control laws to run instead of each scenario's own")
+    add_law_arguments(p)
     p.set_defaults(func=cmd_faults)
 
     r = subparsers.add_parser("synthesis-report", help="regenerate docs/synthesis.md and figures",

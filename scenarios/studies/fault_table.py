@@ -18,9 +18,11 @@ from pathlib import Path
 from typing import Any
 
 from lpv_controller_node.gain_grid import GainGrid
+from lpv_controller_node.registry import slug
 from map_interfaces.scenario import Scenario, load_scenario, shipped_scenario_dirs
 from map_interfaces.values import NO_COMMAND, NOT_SAMPLE_REJECTIONS
 from scenarios.engine.closed_loop import StepRecord, simulate
+from scenarios.engine.law_options import with_law_params
 
 FAULT_DIR = shipped_scenario_dirs()[1]
 
@@ -232,15 +234,17 @@ def recording_counts(run_dir: str | Path, namespace: str = "") -> dict[str, int]
     return {t: len(v) for t, v in stamps.items()}
 
 
-def run_ros(scenario_path: Path, kind: str, out_dir: Path, *,
-            timeout_s: float = 600.0) -> FaultOutcome:
+def run_ros(scenario_path: Path, kind: str, out_dir: Path, *, timeout_s: float = 600.0,
+            law_params: dict[str, dict[str, Any]] | None = None) -> FaultOutcome:
     """Run one fault scenario across three processes (plus the fault agent) and judge it."""
     from scenarios.ros.harness import run_scenario
 
-    scenario = load_scenario(scenario_path)
+    scenario = with_law_params(load_scenario(scenario_path), law_params or {})
     paced = any(f.kind == "intruder_publisher" for f in scenario.faults)
     result = run_scenario(scenario_path, out_dir, controller=kind, plots=False,
                           timeout_s=timeout_s,
+                          scenario_overrides={"controller": scenario.controller.model_dump(
+                              mode="json")} if law_params else None,
                           real_time_factor=INTRUDER_REAL_TIME_FACTOR if paced else 0.0)
     records = records_from_run(out_dir) if (out_dir / "timeseries.csv").exists() else []
     counts = recording_counts(out_dir) if (out_dir / "recording.mcap").exists() else {}
@@ -257,8 +261,10 @@ def run_ros(scenario_path: Path, kind: str, out_dir: Path, *,
 
 def run_fault_table(out_dir: str | Path, *, gain_grid: GainGrid | None = None,
                     paths: Sequence[Path] | None = None, ros: bool = False,
-                    progress: object = None) -> list[FaultOutcome]:
-    """Run every fault scenario with each of its controllers; write the table; return outcomes.
+                    progress: object = None, controllers: Sequence[str] | None = None,
+                    law_params: dict[str, dict[str, Any]] | None = None) -> list[FaultOutcome]:
+    """Run every fault scenario with each of its controllers (or ``controllers``); write the
+    table; return outcomes.
 
     Process-level scenarios (and every scenario with ``ros=True``) run across processes
     (:func:`run_ros`, result folders under ``OUT/runs/``); the others in-process.
@@ -267,12 +273,14 @@ def run_fault_table(out_dir: str | Path, *, gain_grid: GainGrid | None = None,
     out.mkdir(parents=True, exist_ok=True)
     outcomes = []
     for path in paths or fault_scenarios(include_process_level=True):
-        scenario = load_scenario(path)
-        for kind in scenario.controllers:
+        scenario = with_law_params(load_scenario(path), law_params or {})
+        for kind in controllers or scenario.controllers:
             if callable(progress):
                 progress(f"{scenario.name} / {kind}")
             if ros or is_process_level(scenario):
-                outcomes.append(run_ros(Path(path), kind, out / "runs" / f"{Path(path).stem}_{kind}"))
+                outcomes.append(run_ros(Path(path), kind,
+                                        out / "runs" / f"{Path(path).stem}_{slug(kind)}",
+                                        law_params=law_params))
                 continue
             res = simulate(scenario, kind, gain_grid=gain_grid)
             outcomes.append(evaluate(scenario, kind, res.records))

@@ -1,4 +1,6 @@
-"""Control laws: exact filter discretization, SIMC formula, limits, anti-windup, manual mode."""
+"""Control laws: exact filter discretization, SIMC formula, limits, anti-windup, manual mode.
+
+Each built-in law is run the way the testbed runs any law: through the API's LawRunner."""
 
 from __future__ import annotations
 
@@ -11,19 +13,23 @@ from hypothesis import strategies as st
 from scipy.signal import cont2discrete
 
 from lpv_controller_node.control import (
-    ControlInput,
-    ControllerConfig,
     LPVController,
     ManualController,
     ManualProgram,
     PIController,
     PIGains,
-    PumpLimits,
-    make_controller,
 )
 from lpv_controller_node.gain_grid import GainGrid
+from lpv_controller_node.law import ControlInput, ControllerConfig, LawRunner, PumpLimits
+from lpv_controller_node.registry import resolve
 from map_interfaces.errors import ControllerConfigError
 from map_interfaces.values import ControllerMode
+
+
+def run(law: LPVController | PIController | ManualController) -> LawRunner:
+    mode = ControllerMode.MANUAL if isinstance(law, ManualController) else ControllerMode.AUTO
+    return LawRunner(law, law.config, mode=mode,
+                     guard_non_finite=not isinstance(law, ManualController))
 
 
 def constant_grid(gain: tuple[float, float, float], Lambda: float = 50.0,
@@ -39,8 +45,9 @@ def test_lpv_filter_is_the_exact_zoh_discretization(period_s: float) -> None:
     k_u = 0.3  # keeps u positive so the pump limits stay inactive
     grid = constant_grid((0.0, k_u, 0.0), Lambda, Omega)
     cfg = ControllerConfig(sample_period_s=period_s, limits=PumpLimits(max_rate_ml_per_h=1e6))
-    ctrl = LPVController(grid, cfg)
-    ctrl.u_ml_per_h = 10.0
+    law = LPVController(grid, cfg)
+    ctrl = run(law)
+    law.u_ml_per_h = ctrl.rate_ml_per_h = 10.0
     ad, bd, *_ = cont2discrete((np.array([[-Lambda]]), np.array([[Omega]]), np.eye(1),
                                 np.zeros((1, 1))), period_s, method="zoh")
     u = 10.0
@@ -53,8 +60,9 @@ def test_lpv_filter_is_the_exact_zoh_discretization(period_s: float) -> None:
 def test_forward_euler_would_diverge_but_exact_filter_does_not() -> None:
     assert abs(1 - 50.0 * 1.0) > 1  # Euler factor at Lambda = 50 /s, h = 1 s
     grid = constant_grid((0.0, 0.0, 0.0))
-    ctrl = LPVController(grid)
-    ctrl.u_ml_per_h = 50.0
+    law = LPVController(grid)
+    ctrl = run(law)
+    law.u_ml_per_h = ctrl.rate_ml_per_h = 50.0
     out = ctrl.step(ControlInput(0.0, 70.0, 70.0, 0.5, 200.0, 30.0))
     assert out.rate_ml_per_h == pytest.approx(50.0 * math.exp(-50.0), abs=1e-15)
 
@@ -68,7 +76,7 @@ def test_simc_formula() -> None:
 
 
 def test_pi_law_inside_limits() -> None:
-    ctrl = PIController(PIGains(2.0, 100.0))
+    ctrl = run(PIController(PIGains(2.0, 100.0)))
     out0 = ctrl.step(ControlInput(0.0, 75.0, 80.0))
     assert out0.rate_ml_per_h == pytest.approx(2.0 * 5.0)
     out1 = ctrl.step(ControlInput(1.0, 75.0, 80.0))
@@ -76,13 +84,13 @@ def test_pi_law_inside_limits() -> None:
 
 
 def test_anti_windup_freezes_the_integrator_at_the_upper_limit() -> None:
-    ctrl = PIController(PIGains(50.0, 100.0))
+    ctrl = run(PIController(PIGains(50.0, 100.0)))
     for k in range(100):
         out = ctrl.step(ControlInput(float(k), 60.0, 90.0))
-        assert out.rate_ml_per_h == 120.0
+        assert out.rate_ml_per_h == 120.0 and out.saturated
     assert ctrl.x_e_mmhg_s == 0.0  # saturated from the first sample: never integrated
     # Without anti-windup the integrator winds up.
-    wind = PIController(PIGains(50.0, 100.0), ControllerConfig(anti_windup=False))
+    wind = run(PIController(PIGains(50.0, 100.0), ControllerConfig(anti_windup=False)))
     for k in range(100):
         wind.step(ControlInput(float(k), 60.0, 90.0))
     assert wind.x_e_mmhg_s == pytest.approx(3000.0)
@@ -90,7 +98,7 @@ def test_anti_windup_freezes_the_integrator_at_the_upper_limit() -> None:
 
 def test_slew_limit() -> None:
     cfg = ControllerConfig(limits=PumpLimits(120.0, max_slew_ml_per_h_per_s=2.0))
-    ctrl = PIController(PIGains(50.0, 100.0), cfg)
+    ctrl = run(PIController(PIGains(50.0, 100.0), cfg))
     rates = [ctrl.step(ControlInput(float(k), 60.0, 90.0)).rate_ml_per_h for k in range(5)]
     assert rates == pytest.approx([2.0, 4.0, 6.0, 8.0, 10.0])
 
@@ -103,25 +111,27 @@ def test_slew_limit() -> None:
 def test_commanded_rate_always_within_pump_limits(map_mmhg: float, ref: float, K: float,
                                                   kind: str) -> None:
     grid = constant_grid((-30.0, 0.5, 0.2))
-    ctrl = make_controller(kind, gain_grid=grid,
-                           manual_program=ManualProgram((0.0, 1.0), (500.0, 10.0)))
+    law = {"lpv": lambda: LPVController(grid), "pi": lambda: PIController(),
+           "manual": lambda: ManualController(ManualProgram((0.0, 1.0), (500.0, 10.0)))}[kind]()
+    ctrl = run(law)
     for k in range(3):
         out = ctrl.step(ControlInput(float(k), map_mmhg, ref, K, 200.0, 30.0))
         assert 0.0 <= out.rate_ml_per_h <= 120.0
 
 
 def test_non_finite_measurement_is_not_integrated() -> None:
-    ctrl = PIController(PIGains(2.0, 100.0))
+    law = PIController(PIGains(2.0, 100.0))
+    ctrl = run(law)
     ctrl.step(ControlInput(0.0, 75.0, 80.0))
-    before = (ctrl.x_e_mmhg_s, ctrl.u_ml_per_h)
+    before = (law.x_e_mmhg_s, law.u_ml_per_h)
     out = ctrl.step(ControlInput(1.0, math.nan, 80.0))
     assert not out.measurement_valid and out.mode is ControllerMode.FALLBACK
-    assert (ctrl.x_e_mmhg_s, ctrl.u_ml_per_h) == before
+    assert (law.x_e_mmhg_s, law.u_ml_per_h) == before
     assert out.rate_ml_per_h == before[1]
 
 
 def test_manual_program_and_validation() -> None:
-    ctrl = ManualController(ManualProgram((0.0, 60.0), (0.0, 30.0)))
+    ctrl = run(ManualController(ManualProgram((0.0, 60.0), (0.0, 30.0))))
     assert ctrl.step(ControlInput(59.0, 70.0, 70.0)).rate_ml_per_h == 0.0
     out = ctrl.step(ControlInput(60.0, 70.0, 70.0))
     assert out.rate_ml_per_h == 30.0 and out.mode is ControllerMode.MANUAL
@@ -129,8 +139,8 @@ def test_manual_program_and_validation() -> None:
         ManualProgram((10.0, 5.0), (1.0, 2.0))
     with pytest.raises(ControllerConfigError, match="max_rate_ml_per_h"):
         PumpLimits(max_rate_ml_per_h=-1.0)
-    with pytest.raises(ControllerConfigError, match="controller"):
-        make_controller("mpc")
+    with pytest.raises(ControllerConfigError, match="'mpc': not a known law"):
+        resolve("mpc")
 
 
 def test_lpv_uses_scheduled_gain_and_flags_clamping() -> None:
@@ -139,7 +149,7 @@ def test_lpv_uses_scheduled_gain_and_flags_clamping() -> None:
     gains[0, :, :, 0] = -1.0
     gains[1, :, :, 0] = -4.0
     grid = GainGrid(K_axis, np.array([100.0, 400.0]), np.array([0.0, 70.0]), gains)
-    ctrl = LPVController(grid)
+    ctrl = run(LPVController(grid))
     out = ctrl.step(ControlInput(0.0, 60.0, 70.0, 0.5, 200.0, 30.0))  # y = -10
     assert out.u_a_ml_per_h == pytest.approx(25.0)  # k_x = -2.5 at K = 0.5
     assert not out.scheduling_clamped

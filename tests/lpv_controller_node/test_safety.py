@@ -8,18 +8,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from lpv_controller_node.control import (
-    ControlInput,
-    PIController,
-    PIGains,
-)
+from lpv_controller_node.control import PIController, PIGains
+from lpv_controller_node.law import ControlInput, ControllerConfig, LawRunner
 from lpv_controller_node.safety import SafetyConfig, SupervisedController
 from map_interfaces.errors import ControllerConfigError
 from map_interfaces.values import AlarmKind, ControllerMode
 
 
 def sup(**cfg: float) -> SupervisedController:
-    return SupervisedController(PIController(PIGains(2.0, 100.0)), SafetyConfig(**cfg))  # type: ignore[arg-type]
+    return SupervisedController(LawRunner(PIController(PIGains(2.0, 100.0)), ControllerConfig()),
+                                SafetyConfig(**cfg))  # type: ignore[arg-type]
 
 
 def feed(c: SupervisedController, t: float, map_mmhg: float, ref: float = 80.0):  # type: ignore[no-untyped-def]
@@ -46,7 +44,7 @@ def test_no_actuation_before_a_valid_measurement() -> None:
 def test_rejected_samples_are_not_integrated(bad: float, kind: AlarmKind) -> None:
     c = sup()
     feed(c, 0.0, 75.0)
-    law = c.law
+    law = c.law.law
     assert isinstance(law, PIController)
     state = (law.x_e_mmhg_s, law.u_ml_per_h)
     out = feed(c, 1.0, bad)

@@ -69,11 +69,11 @@ def test_paired_comparison_counts_wins_ties_and_unreached() -> None:
         rows.append({"scenario": "s", "controller": "pi", "patient": i, "m_s": b, "band": b})
     df = pd.DataFrame(rows)
     lower, higher = paired_comparison(df, [MetricSpec("m_s", "m"), MetricSpec("band", "b", True)])
-    assert (lower.lpv_wins, lower.ties, lower.pi_wins, lower.n) == (2, 2, 1, 5)
+    assert (lower.wins, lower.ties, lower.losses, lower.n) == (2, 2, 1, 5)
     assert (lower.ci_low, lower.ci_high) == wilson_interval(2, 5)
-    assert (lower.lpv_not_reached, lower.pi_not_reached) == (2, 2)
+    assert (lower.not_reached, lower.baseline_not_reached) == (2, 2)
     # Higher is better: 1 < 2 is a loss, n/r is the worst value.
-    assert (higher.lpv_wins, higher.ties, higher.pi_wins) == (1, 2, 2)
+    assert (higher.wins, higher.ties, higher.losses) == (1, 2, 2)
 
 
 def test_oscillation_crossings_counts_reference_crossings() -> None:
@@ -181,6 +181,30 @@ def test_two_dask_workers_give_identical_tables(tmp_path: Path, test_grid: GainG
     assert len(a) == 18 and set(a["controller"]) == {"lpv", "pi"}
 
 
+def test_user_law_cohort_on_two_workers_equals_one(tmp_path: Path) -> None:
+    """A law from a file, with a parameter, on a 2-worker Dask cluster: the workers import it
+    by its spec, and the table equals the 1-worker one (and the in-process one)."""
+    law = str(Path(__file__).resolve().parents[3] / "examples" / "minimal_law.py") + ":MinimalPI"
+    spec = CohortSpec(scenarios=("paper_tracking",), n_patients=4, seed=5, duration_s=SHORT,
+                      controllers=("pi", law, "smith-pi"), law_params={law: {"kp": 5.0}})
+    one = run_cohort(spec, tmp_path / "w1", workers=1, progress=False)
+    two = run_cohort(spec, tmp_path / "w2", workers=2, progress=False)
+    assert one.complete and two.complete and two.n_executed == 12 and two.n_failed == 0
+    assert (tmp_path / "w1" / "per_patient.csv").read_bytes() == \
+        (tmp_path / "w2" / "per_patient.csv").read_bytes()
+    assert two.table is not None and set(two.table["controller"]) == {"pi", "MinimalPI", "smith-pi"}
+    serial = run_cohort(spec, tmp_path / "s", in_process=True, progress=False)
+    assert serial.table is not None
+    pd.testing.assert_frame_equal(serial.table, two.table, check_exact=True)
+    # the parameter reached the workers: kp = 5 is not the default 7
+    default = run_cohort(CohortSpec(scenarios=("paper_tracking",), n_patients=1, seed=5,
+                                    duration_s=SHORT, controllers=(law,)),
+                         tmp_path / "d", in_process=True, progress=False)
+    assert default.table is not None
+    first = two.table[(two.table["controller"] == "MinimalPI") & (two.table["patient"] == 0)]
+    assert float(first["iae_mmhg_s"].iloc[0]) != float(default.table["iae_mmhg_s"].iloc[0])
+
+
 # --- CLI -------------------------------------------------------------------------------------------
 
 def _parser() -> argparse.ArgumentParser:
@@ -221,7 +245,7 @@ def test_cli_cohort_writes_tables_plots_and_summary(tmp_path: Path, test_grid_pa
     for p in iae:  # the summary agrees with the table
         sub = df[df["scenario"] == p["scenario"]].set_index(["controller", "patient"])["iae_mmhg_s"]
         wins = sum(sub["lpv"][i] < sub["pi"][i] for i in (0, 1))
-        assert p["lpv_wins"] == wins and (p["ci_low"], p["ci_high"]) == pytest.approx(
+        assert p["wins"] == wins and (p["ci_low"], p["ci_high"]) == pytest.approx(
             wilson_interval(wins, 2))
     exposure = {(e["scenario"], e["controller"]): e for e in summary["exposure"]}
     for (s, c), e in exposure.items():
