@@ -2,7 +2,8 @@
 
     python benchmarks/cohort.py --patients 20 --workers 1,2 [--gain-grid PATH] [--duration-s S]
 
-A "patient" is every scenario (default: the three paper scenarios) with every controller (LPV, PI).
+A "patient" is every scenario (default: the three paper scenarios) with every controller (default
+LPV, PI and the Smith-predictor PI; ``--controllers`` to choose).
 Each measurement runs into a fresh temporary folder (no resumed tasks). ``compute`` excludes the
 cluster start-up, ``wall`` includes it. Without ``--gain-grid`` the shipped grid is used; if it
 does not exist yet, ``--test-grid`` uses the tests' PI-equivalent grid (say so when quoting).
@@ -35,10 +36,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duration-s", type=float, default=None)
     parser.add_argument("--gain-grid", help="gain-grid file (default: the shipped grid)")
     parser.add_argument("--test-grid", action="store_true", help="use the tests' PI-equivalent grid")
+    parser.add_argument("--controllers", default="lpv,pi,smith-pi", help="comma list of laws")
     args = parser.parse_args(argv)
     grid = _test_grid() if args.test_grid else load_gain_grid(args.gain_grid)
     spec = CohortSpec(scenarios=DEFAULT_SCENARIOS, n_patients=args.patients, seed=args.seed,
-                      duration_s=args.duration_s)
+                      duration_s=args.duration_s,
+                      controllers=tuple(c.strip() for c in args.controllers.split(",")))
     print(f"grid: {'tests PI-equivalent (test only)' if args.test_grid else args.gain_grid or 'shipped'}; "
           f"{args.patients} patients x {len(spec.scenarios)} scenarios x {len(spec.controllers)} "
           "controllers")

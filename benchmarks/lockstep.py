@@ -2,6 +2,7 @@
 over ROS 2 / DDS versus in-process, and their ratio.
 
     python benchmarks/lockstep.py [--scenario paper_tracking] [--controller pi] [--repeat 1]
+    python benchmarks/lockstep.py --outside      # examples/outside_controller.py commands the pump
 
 The three-process figure is the runner's stepping loop (first step published to last row
 written), printed separately from the total including process start-up and discovery. The
@@ -18,9 +19,12 @@ import time
 from pathlib import Path
 
 from lpv_controller_node.gain_grid import DEFAULT_GAIN_GRID_PATH
+from map_interfaces.names import RUNNER_NODE
 from map_interfaces.scenario import load_scenario
 from scenarios.engine.closed_loop import simulate
-from scenarios.ros.harness import RUNNER, run_scenario
+from scenarios.ros.harness import run_scenario
+
+OUTSIDE = Path(__file__).resolve().parents[1] / "examples" / "outside_controller.py"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -30,8 +34,16 @@ def main(argv: list[str] | None = None) -> int:
                     help="lpv (default when the shipped gain grid exists) or pi")
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--no-record", action="store_true", help="skip the MCAP recording")
+    ap.add_argument("--outside", action="store_true",
+                    help="an outside controller node (examples/outside_controller.py, the "
+                         "minimal contract) instead of lpv_controller_node; in-process: its law")
     args = ap.parse_args(argv)
     kind = args.controller or ("lpv" if DEFAULT_GAIN_GRID_PATH.exists() else "pi")
+    external: dict[str, object] = {}
+    if args.outside:
+        kind = str(OUTSIDE.with_name("minimal_law.py")) + ":MinimalPI"
+        external = {"external_controller": "my_controller",
+                    "external_command": [sys.executable, str(OUTSIDE)]}
     scenario = load_scenario(args.scenario)
     if scenario.duration_s != 3600.0 or scenario.control_period_s != 1.0:
         scenario = scenario.with_overrides(duration_s=3600.0, control_period_s=1.0)
@@ -56,12 +68,12 @@ def main(argv: list[str] | None = None) -> int:
                                   record=not args.no_record,
                                   scenario_overrides={"duration_s": 3600.0,
                                                       "control_period_s": 1.0},
-                                  timeout_s=600)
+                                  timeout_s=600, **external)  # type: ignore[arg-type]
             total = time.perf_counter() - t0
             if not result.ok:
                 print(f"three-process run FAILED: {result.message}", file=sys.stderr)
                 return 1
-            log = result.logs[RUNNER].read_text()
+            log = result.logs[RUNNER_NODE].read_text()
             m = re.search(r"sim in ([0-9.]+) s wall", log)
             loop = float(m.group(1)) if m else total
             best_loop, best_total = min(best_loop, loop), min(best_total, total)

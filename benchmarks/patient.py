@@ -6,6 +6,7 @@ Run: ``python benchmarks/patient.py``. Prints the best-of-N cost per step [us] f
 
 from __future__ import annotations
 
+import argparse
 import math
 import time
 
@@ -29,6 +30,7 @@ def one_hour_us_per_step(cfg: PatientConfig, repeats: int = 5) -> float:
 
 
 def main() -> None:
+    argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args()
     cases = {
         "default (laws on, noise)": PatientConfig(noise_intensity_mmhg2_s=1.0),
         "constant parameters": PatientConfig(constant_parameters=ConstantParameters(0.5, 150, 30)),

@@ -134,8 +134,7 @@ class PatientNode(Node):
         token = w.decode_controller_info(msg).commander_token
         if token and token != self.commander_token:
             if self.commander_token:
-                self.get_logger().warn(f"new commander token from {n.CONTROLLER_NODE} "
-                                       "(controller restarted)")
+                self.get_logger().warn("new commander token: the controller restarted")
             self.commander_token = token
             held, self.unverified = self.unverified, []
             for m in held:
@@ -155,8 +154,7 @@ class PatientNode(Node):
             self.pump.stale_command(self.k * self.h_s, stamp_to_s(ns, self.h_s, self.h_ns))
 
     def _on_timeout(self, msg: JointState) -> None:
-        ns = w.header_ns(msg)
-        if ns >= self.k * self.h_ns:
+        if (ns := w.header_ns(msg)) >= self.k * self.h_ns:
             self.timeouts.add(ns)
             self._progress()
 
@@ -213,9 +211,11 @@ class PatientNode(Node):
         for a in decision.alarms:
             self.pub_alarm.publish(w.encode_alarm(ns, AlarmEvent(
                 a.kind.value, a.priority.value, a.t_s, w.PUMP_STATUS_NAME, a.message)))
-            log = self.get_logger().error if a.priority is AlarmPriority.HIGH \
-                else self.get_logger().warn
-            log(f"t = {a.t_s:g} s: {a.kind.value}: {a.message}")
+            text = f"t = {a.t_s:g} s: {a.kind.value}: {a.message}"
+            if a.priority is AlarmPriority.HIGH:  # rclpy: one severity per call site
+                self.get_logger().error(text)
+            else:
+                self.get_logger().warn(text)
 
     def _reject_unverified(self, ns: int, t_s: float) -> None:
         """Commands for steps up to ``ns`` whose token was never announced come from an intruder."""

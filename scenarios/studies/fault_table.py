@@ -132,12 +132,13 @@ def evaluate(scenario: Scenario, controller: str, records: Sequence[StepRecord],
                             f"{len(window)} steps from detection to the fault end, "
                             f"{len(wrong)} not at {rate:g} ml/h"))
     if exp.delivered_holds_last_command:
+        # every run of silent steps (a late answer under load is one too) holds the rate
+        # delivered just before it
         silent = [i for i, r in enumerate(records) if r.t_s >= start and r.mode == NO_COMMAND]
-        held_rate = records[silent[0] - 1].delivered_ml_per_h if silent and silent[0] > 0 \
-            else math.nan
-        wrong = [records[i].t_s for i in silent if records[i].delivered_ml_per_h != held_rate]
+        wrong = [records[i].t_s for i in silent if i == 0 or records[i].delivered_ml_per_h
+                 != records[i - 1].delivered_ml_per_h]
         checks.append(Check("delivered_holds_last_command", bool(silent) and not wrong,
-                            f"{len(silent)} silent steps at {held_rate:.3f} ml/h, {len(wrong)} not"))
+                            f"{len(silent)} silent steps, {len(wrong)} not at the rate before"))
     if exp.delivered_equals_commanded:
         wrong = [r.t_s for r in records if r.mode != NO_COMMAND
                  and r.delivered_ml_per_h != r.infusion_ml_per_h]

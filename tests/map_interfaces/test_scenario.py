@@ -36,7 +36,8 @@ def base() -> dict[str, object]:
     ("change", "field"),
     [
         ({"duration_s": -5}, "duration_s"),
-        ({"controllers": ["mpc"]}, "controllers.0"),
+        ({"controllers": [""]}, "controllers.0"),
+        ({"controllers": []}, "controllers"),
         ({"reference": [{"t_s": 0, "map_mmhg": 70}, {"t_s": 500, "map_mmhg": 80},
                         {"t_s": 100, "map_mmhg": 90}]}, "reference"),
         ({"control_period_s": 0}, "control_period_s"),

@@ -53,8 +53,8 @@ def test_report_overlays_runs(tmp_path: Path) -> None:
     ("content", "field"),
     [
         ("name: x\nduration_s: -5\nreference: [{t_s: 0, map_mmhg: 80}]\n", "duration_s"),
-        ("name: x\nduration_s: 60\nreference: [{t_s: 0, map_mmhg: 80}]\ncontrollers: [mpc]\n",
-         "controllers.0"),
+        ("name: x\nduration_s: 60\nreference: [{t_s: 0, map_mmhg: 80}]\ncontrollers: []\n",
+         "controllers"),
         ("name: x\nduration_s: 60\nreference: [{t_s: 0, map_mmhg: 80}, {t_s: 50, map_mmhg: 80},"
          " {t_s: 10, map_mmhg: 80}]\n", "reference"),
     ],

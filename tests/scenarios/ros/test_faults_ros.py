@@ -135,11 +135,16 @@ def test_pump_policies(name: str, policy: str, expected_ml_per_h: float | None,
     assert outcome.passed, [c for c in outcome.checks if not c.passed]
     rec = records_from_run(out)
     if name.startswith("watchdog"):
-        gap = [r for r in rec if r.mode == "no_command"]
-        watchdog = next(r for r in gap if "pump_watchdog" in r.alarms)
-        after = [r.delivered_ml_per_h for r in gap if r.t_s >= watchdog.t_s]
-        held = next(r for r in reversed(rec) if r.t_s < gap[0].t_s).delivered_ml_per_h
-        assert set(after) == {held if expected_ml_per_h is None else expected_ml_per_h}
+        i = next(i for i, r in enumerate(rec) if "pump_watchdog" in r.alarms)
+        first = i  # the silent run the watchdog fired in (a late answer under load is silent too)
+        while rec[first - 1].mode == "no_command":
+            first -= 1
+        last = i
+        while rec[last + 1].mode == "no_command":
+            last += 1
+        held = rec[first - 1].delivered_ml_per_h
+        after = {r.delivered_ml_per_h for r in rec[i:last + 1]}
+        assert after == {held if expected_ml_per_h is None else expected_ml_per_h}
     else:
         alarm = next(r for r in rec if "intruder_publisher" in r.alarms)
         during = {r.delivered_ml_per_h for r in rec if alarm.t_s <= r.t_s < 600.0}

@@ -221,7 +221,7 @@ def test_cli_rejects_bad_input(capsys: pytest.CaptureFixture[str], tmp_path: Pat
 
     assert main(["cohort", "--patients", "2", "--controllers", "lpv,mpc", "--out",
                  str(tmp_path)]) == 2
-    assert "controllers: unknown controller 'mpc'" in capsys.readouterr().err
+    assert "controller 'mpc': not a known law" in capsys.readouterr().err
     assert main(["cohort", "nope", "--patients", "2", "--out", str(tmp_path)]) == 2
     assert "'nope'" in capsys.readouterr().err
 
