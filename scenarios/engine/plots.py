@@ -14,7 +14,8 @@ import numpy as np  # noqa: E402
 from numpy.typing import NDArray  # noqa: E402
 
 Series = dict[str, NDArray[np.float64]]
-COLORS = {"lpv": "tab:blue", "pi": "tab:red", "manual": "tab:green"}
+COLORS = {"lpv": "tab:blue", "pi": "tab:red", "manual": "tab:green", "smith-pi": "tab:purple",
+          "lpv-2dof": "tab:cyan"}
 
 
 def _minutes(t_s: NDArray[np.float64]) -> NDArray[np.float64]:

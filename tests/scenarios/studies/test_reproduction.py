@@ -9,9 +9,9 @@ from pathlib import Path
 import pytest
 
 from lpv_controller_node.gain_grid import GainGrid
+from map_interfaces.paper import TABLE_II
 from scenarios.studies.reproduction import (
     CLAIMS,
-    TABLE_II,
     ClaimSpec,
     design_claims,
     evaluate_claim,
@@ -73,7 +73,7 @@ def test_reproduce_writes_the_document_and_its_figures(tmp_path: Path, test_grid
         assert c.text.endswith(verdict)
         assert f"| {c.spec.scenario} | {c.spec.claim} | {c.text.rsplit(' -> ', 1)[0]} | {verdict} |" in md
     held = sum(1 for c in result.claims if c.holds)
-    assert f"{held} of {len(CLAIMS)} claims hold" in md
+    assert f"{held} of {len(CLAIMS)} of the paper's claims hold" in md
 
 
 @pytest.mark.slow
