@@ -17,6 +17,7 @@ from lpv_controller_node.gain_grid import load_gain_grid
 from lpv_controller_node.registry import available, canonical
 from scenarios.engine.law_options import add_law_arguments, law_params
 from scenarios.studies.cohort import DEFAULT_SCENARIOS, CohortSpec, run_cohort
+from scenarios.studies.reproduction import DEFAULT_CONTROLLERS
 
 
 def _int_at_least(minimum: int, what: str) -> Callable[[str], int]:
@@ -91,7 +92,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
     result = reproduce(args.out, gain_grid_path=args.gain_grid, duration_s=args.duration_s,
                        cohort_patients=args.cohort_patients, cohort_seed=args.cohort_seed,
-                       cohort_dir=args.cohort_dir, workers=args.workers, progress=not args.quiet)
+                       cohort_dir=args.cohort_dir, workers=args.workers, progress=not args.quiet,
+                       controllers=[canonical(c) for c in split_list([args.controllers])])
     held = sum(1 for c in result.claims if c.holds)
     print(f"reproduce: {held} of {len(result.claims)} claims hold -> {result.markdown_path} "
           f"({len(result.figures)} figures)")
@@ -158,6 +160,9 @@ def add_subcommands(subparsers: argparse._SubParsersAction) -> None:  # type: ig
                     "and write OUT/reproduction.md and OUT/figures/{reproduction,cohort}_*.png.")
     p.add_argument("--out", default="docs", help="output folder (default: docs)")
     p.add_argument("--gain-grid", metavar="PATH", help="LPV gain grid (default: the shipped grid)")
+    p.add_argument("--controllers", default=",".join(DEFAULT_CONTROLLERS),
+                   help="comma list of laws; lpv and pi are the paper's comparison, the others "
+                        f"further columns (default: {','.join(DEFAULT_CONTROLLERS)})")
     p.add_argument("--cohort-patients", type=_non_negative_int, default=50,
                    help="cohort size for the distributions section, 0 to skip (default: 50)")
     p.add_argument("--cohort-seed", type=_non_negative_int, default=0, help="cohort seed (default: 0)")
