@@ -149,18 +149,21 @@ def echo(topic: str, once: bool = False, count: int = 0, timeout_s: float = 0.0,
         fq = node.resolve_topic_name(topic)
         end = time.monotonic() + type_wait_s
         type_name = None
+        publishers: list[Any] = []
         while type_name is None:
-            for name, types in node.get_topic_names_and_types():
-                if name == fq and types:
-                    type_name = types[0]
-            if type_name is None:
+            # Wait for a publisher, not just the topic: a subscriber alone (the runner's) names
+            # the type before the publisher's QoS is known, and a volatile guess loses the latch.
+            publishers = node.get_publishers_info_by_topic(fq)
+            if publishers:
+                type_name = publishers[0].topic_type
+            else:
                 if time.monotonic() > end:
                     print(f"map-testbed echo: no publisher of '{fq}' seen within "
                           f"{type_wait_s:g} s", file=sys.stderr)
                     return 1
                 ex.spin_once(timeout_sec=0.1)
         msg_type = _msg_class(type_name)
-        qos = choose_qos([i.qos_profile for i in node.get_publishers_info_by_topic(fq)])
+        qos = choose_qos([i.qos_profile for i in publishers])
         seen = [0]
         limit = 1 if once else count
 
