@@ -48,6 +48,10 @@ class CohortError(MapTestbedConfigError):
     """Invalid cohort-study settings."""
 
 
+class EstimatorConfigError(MapTestbedConfigError):
+    """Invalid configuration of the scheduling estimator (``scheduling.estimator`` overrides)."""
+
+
 def check_number(field: str, value: Any, *, lo: float | None = None, hi: float | None = None,
                  lo_open: bool = False, hi_open: bool = False,
                  error: type[MapTestbedConfigError] = MapTestbedConfigError) -> float:

@@ -23,7 +23,8 @@ from typing import Annotated, Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from map_interfaces.errors import ScenarioError
+from map_interfaces.errors import EstimatorConfigError, ScenarioError
+from map_interfaces.estimation import EstimatorConfig
 from map_interfaces.paper import TABLE_I_NOMINAL
 
 SCHEMA_VERSION = 1
@@ -64,6 +65,14 @@ class ConstantParametersSpec(_Model):
     tau_s: NonNeg
 
 
+class DelayScaleChange(_Model):
+    """From the first control period that starts at or after ``t_s`` the delay scale is
+    ``delay_scale`` (a delay jump: a test of the scheduling estimator, not a paper case)."""
+
+    t_s: NonNeg
+    delay_scale: Positive
+
+
 class PatientSpec(_Model):
     """The virtual patient: fixed coefficients, or patient ``cohort_index`` of the seeded cohort."""
 
@@ -77,7 +86,17 @@ class PatientSpec(_Model):
     tau_law_rate_unit: Literal["ml_per_s", "ml_per_h"] = "ml_per_s"  # **default** unit in (24c)
     tau_max_s: NonNeg | None = 70.0  # **default** saturation of tau
     delay_scale: Positive = 1.0
+    delay_scale_changes: list[DelayScaleChange] = []
     constant_parameters: ConstantParametersSpec | None = None
+
+    @field_validator("delay_scale_changes")
+    @classmethod
+    def _changes_ordered(cls, changes: list[DelayScaleChange]) -> list[DelayScaleChange]:
+        for i in range(1, len(changes)):
+            if changes[i].t_s <= changes[i - 1].t_s:
+                raise ValueError(f"times must be strictly increasing: change {i} has t_s = "
+                                 f"{changes[i].t_s} after t_s = {changes[i - 1].t_s}")
+        return changes
 
 
 class ReferencePoint(_Model):
@@ -138,6 +157,30 @@ class EstimationSpec(_Model):
     T_scale: Positive = 1.0
     tau_scale: NonNeg = 1.0
     tau_bias_s: Finite = 0.0
+
+
+class SchedulingSpec(_Model):
+    """Where the controller's scheduling parameters come from.
+
+    ``oracle`` (default): the patient's true values with the ``estimation`` error and any
+    ``scheduling_bias`` fault (the paper's assumption). ``estimator``: the scheduling estimator
+    (lpv_controller_node.estimation) fed with the measured MAP and the delivered rate only; the
+    ``estimation`` error and scheduling faults then act on the patient's ``scheduling`` topic
+    only. ``estimator`` overrides fields of :class:`map_interfaces.estimation.EstimatorConfig`
+    (validated here, errors name the field).
+    """
+
+    source: Literal["oracle", "estimator"] = "oracle"
+    estimator: dict[str, Any] = {}
+
+    @field_validator("estimator")
+    @classmethod
+    def _known_settings(cls, overrides: dict[str, Any]) -> dict[str, Any]:
+        try:
+            EstimatorConfig.from_overrides(1.0, 70.0, overrides)
+        except EstimatorConfigError as exc:
+            raise ValueError(str(exc)) from None
+        return overrides
 
 
 FAULT_KINDS = ("sensor_dropout", "frozen_value", "spike", "nan_burst", "transducer_offset",
@@ -306,6 +349,7 @@ class Scenario(_Model):
     disturbances: list[Disturbance] = []
     noise: NoiseSpec = NoiseSpec()
     estimation: EstimationSpec = EstimationSpec()
+    scheduling: SchedulingSpec = SchedulingSpec()
     #: Control laws to run (lpv_controller_node.registry): built-in names, registered names,
     #: ``package.module:ClassName`` or ``path/to/file.py:ClassName``.
     controllers: list[Annotated[str, Field(min_length=1)]] = Field(default=["lpv", "pi"],

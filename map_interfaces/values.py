@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import Enum
+from typing import NamedTuple
 
 
 @dataclass(frozen=True)
@@ -21,6 +22,55 @@ class SchedulingParameters:
     K_mmhg_h_per_ml: float
     T_s: float
     tau_s: float
+
+
+class SchedulingEstimate(NamedTuple):
+    """The scheduling estimator's output after the sample at ``t_s`` (``scheduling/estimate``).
+
+    ``K_mmhg_h_per_ml`` [mmHg h/ml], ``T_s`` [s], ``tau_s`` [s] are projected onto the
+    configured box (what the controller is scheduled on); ``*_clamped`` say the projection moved
+    them. ``*_sd_*`` are the standard deviations of the unprojected posterior,
+    ``K_T_cov_mmhg_h_per_ml_s`` the K-T covariance; ``bias_mmhg`` the estimated output
+    disturbance with ``bias_sd_mmhg``. ``accepted``: the sample updated the filter, else
+    ``rejection`` says why ('non_finite', 'implausible', 'stale', 'frozen' or 'gated').
+    ``excitation`` in [0, 1]; ``disturbance_probability`` of the disturbance mode (1 while it
+    holds); ``infusion_started`` once a delivered rate reached the infusion threshold.
+
+    (A NamedTuple: it is built every period, and a frozen dataclass costs microseconds more.)
+    """
+
+    t_s: float
+    K_mmhg_h_per_ml: float
+    T_s: float
+    tau_s: float
+    K_sd_mmhg_h_per_ml: float
+    T_sd_s: float
+    tau_sd_s: float
+    K_T_cov_mmhg_h_per_ml_s: float
+    bias_mmhg: float
+    bias_sd_mmhg: float
+    K_clamped: bool
+    T_clamped: bool
+    tau_clamped: bool
+    accepted: bool
+    rejection: str
+    excitation: float
+    disturbance_probability: float
+    infusion_started: bool
+
+    @property
+    def clamped(self) -> bool:
+        """Any of K, T, tau was projected onto the box."""
+        return self.K_clamped or self.T_clamped or self.tau_clamped
+
+    @property
+    def scheduling(self) -> SchedulingParameters:
+        """The (projected) estimate as the controller's scheduling parameters."""
+        return SchedulingParameters(self.K_mmhg_h_per_ml, self.T_s, self.tau_s)
+
+
+#: Rejection reasons of :class:`SchedulingEstimate` ('' = accepted), by code.
+ESTIMATE_REJECTIONS = ("", "non_finite", "implausible", "stale", "frozen", "gated")
 
 
 class ControllerMode(Enum):

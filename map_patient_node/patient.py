@@ -84,6 +84,8 @@ class PatientConfig:
     tau_law_rate_unit : unit of u inside the tau law (24c), "ml_per_s" (default) or "ml_per_h".
     tau_max_s : upper saturation of tau [s] (> 0), or None for no upper bound.
     delay_scale : true delay = delay_scale * tau-law output before saturation, >= 0.
+    delay_scale_changes : ``(t_s, delay_scale)`` pairs, times increasing: from the first period
+        that starts at or after ``t_s`` the scale is ``delay_scale`` (a delay jump).
     constant_parameters : freeze K, T, tau (laws off) when given.
     noise_intensity_mmhg2_s : intensity of the band-limited white measurement noise
         [mmHg^2 s], >= 0; per sample sigma = sqrt(intensity / sample_period).
@@ -100,6 +102,7 @@ class PatientConfig:
     tau_law_rate_unit: Literal["ml_per_s", "ml_per_h"] = _DEFAULT.tau_law_rate_unit
     tau_max_s: float | None = _DEFAULT.tau_max_s
     delay_scale: float = _DEFAULT.delay_scale
+    delay_scale_changes: tuple[tuple[float, float], ...] = ()
     constant_parameters: ConstantParameters | None = None
     noise_intensity_mmhg2_s: float = 0.0
     max_substep_s: float = 0.25
@@ -121,6 +124,15 @@ class PatientConfig:
         if self.tau_max_s is not None:
             _set_checked(self, "tau_max_s", lo=0.0, lo_open=True)
         _set_checked(self, "delay_scale", lo=0.0)
+        last = -math.inf
+        for i, (t_s, scale) in enumerate(self.delay_scale_changes):
+            check_number(f"delay_scale_changes[{i}].t_s", t_s, lo=0.0, error=PatientConfigError)
+            check_number(f"delay_scale_changes[{i}].delay_scale", scale, lo=0.0,
+                         error=PatientConfigError)
+            if not t_s > last:
+                raise PatientConfigError(f"delay_scale_changes[{i}].t_s: must be after "
+                                         f"{last!r}, got {t_s!r}")
+            last = t_s
         if self.constant_parameters is not None and not isinstance(
                 self.constant_parameters, ConstantParameters):
             raise PatientConfigError(f"constant_parameters={self.constant_parameters!r}: "
@@ -205,6 +217,16 @@ class Patient:
             self._delay_bound = self._tau_max
         self._prune_margin = 1.0 + config.max_substep_s
         self._cache: dict[float, tuple[float, ...]] = {}
+        self._scale = self._delay_scale_at(0.0)  # the delay scale in force at self._t
+
+    def _delay_scale_at(self, t_s: float) -> float:
+        """Delay scale of the period starting at ``t_s`` (``delay_scale_changes``)."""
+        scale = self._config.delay_scale
+        for t_change, value in self._config.delay_scale_changes:
+            if t_change > t_s + 1e-9:
+                break
+            scale = value
+        return scale
 
     # --- state ----------------------------------------------------------------------------
     @property
@@ -245,15 +267,15 @@ class Patient:
     def _tau_and_slope(self, z1: float, z2: float, z3: float) -> tuple[float, float]:
         """True delay [s] and its slope [s/s] from the tau-law state (24c), saturated."""
         c = self._c
-        tau = self._config.delay_scale * (z1 + c.b_tau1_s * z2) / c.a_tau2_s2
+        tau = self._scale * (z1 + c.b_tau1_s * z2) / c.a_tau2_s2
         if tau <= 0.0:
             return 0.0, 0.0
         if tau >= self._tau_max:
             return self._tau_max, 0.0
-        return tau, self._config.delay_scale * (z2 + c.b_tau1_s * z3) / c.a_tau2_s2
+        return tau, self._scale * (z2 + c.b_tau1_s * z3) / c.a_tau2_s2
 
     def _tau_true(self, tau_law: float) -> float:
-        tau = self._config.delay_scale * tau_law
+        tau = self._scale * tau_law
         return 0.0 if tau < 0.0 else (self._tau_max if tau > self._tau_max else tau)
 
     def scheduling(self) -> SchedulingParameters:
@@ -335,6 +357,8 @@ class Patient:
         else:
             self._advance_laws(u, t0, duration)
         self._t = t0 + duration
+        if self._config.delay_scale_changes:
+            self._scale = self._delay_scale_at(self._t)
         if self._delay_bound < math.inf:
             hist.prune(self._t - self._delay_bound - self._prune_margin)
 
@@ -352,7 +376,7 @@ class Patient:
         K_a = self._K
         I_a = self._integral
         T_a = self._T(I_a)
-        scale, tau_max = self._config.delay_scale, self._tau_max
+        scale, tau_max = self._scale, self._tau_max
         tau_a, dtau_a = self._tau_and_slope(z1, z2, z3)
         x = self._x
         for k in range(n):

@@ -52,6 +52,7 @@ def patient_config(scenario: Scenario) -> PatientConfig:
         tau_law_rate_unit=spec.tau_law_rate_unit,
         tau_max_s=spec.tau_max_s,
         delay_scale=spec.delay_scale,
+        delay_scale_changes=tuple((c.t_s, c.delay_scale) for c in spec.delay_scale_changes),
         constant_parameters=const,
         noise_intensity_mmhg2_s=scenario.noise.intensity_mmhg2_s,
     )

@@ -172,3 +172,34 @@ def test_no_draw_when_intensity_is_zero() -> None:
 def test_noise_requires_rng() -> None:
     with pytest.raises(ValueError, match="noise_rng"):
         Patient(PatientConfig(noise_intensity_mmhg2_s=1.0))
+
+
+def test_delay_scale_change_is_a_delay_jump_at_a_period_start() -> None:
+    """From the first period starting at or after t_s the true delay is the new scale times the
+    delay law, which itself does not change; before it the patient is the unchanged one."""
+    from map_patient_node.patient import Patient, PatientConfig
+
+    plain = Patient(PatientConfig())
+    jump = Patient(PatientConfig(delay_scale_changes=((600.5, 2.0),)))
+    differs = False
+    for k in range(1000):
+        a, b = plain.measure(), jump.measure()
+        if k <= 600:
+            assert (b.map_mmhg, b.tau_s) == (a.map_mmhg, a.tau_s)
+        else:
+            assert b.tau_s == pytest.approx(min(2.0 * a.tau_s, 70.0), rel=1e-12)
+            differs = differs or b.map_mmhg != a.map_mmhg  # the rate step at 800 s comes later
+        rate = 30.0 if k < 800 else 10.0
+        plain.advance(rate, 1.0)
+        jump.advance(rate, 1.0)
+    assert differs
+
+
+def test_delay_scale_changes_are_validated() -> None:
+    from map_interfaces.errors import PatientConfigError
+    from map_patient_node.patient import PatientConfig
+
+    for changes, field in ((((10.0, -1.0),), "delay_scale_changes[0].delay_scale"),
+                           (((10.0, 1.0), (5.0, 2.0)), "delay_scale_changes[1].t_s")):
+        with pytest.raises(PatientConfigError, match=field.replace("[", r"\[").replace(".", r"\.")):
+            PatientConfig(delay_scale_changes=changes)
