@@ -1,7 +1,8 @@
 """ROS 2 adapter of the control laws: ``lpv_controller_node``.
 
 Thin over :mod:`lpv_controller_node.step`: per step ``k``, when it holds ``map``, ``scheduling``
-and ``scenario/step`` all for ``t_k`` (buffered by stamp, never by arrival order) it calls
+(``scheduling/estimate`` when the scenario's ``scheduling.source`` is the estimator) and
+``scenario/step`` all for ``t_k`` (buffered by stamp, never by arrival order) it calls
 :func:`~lpv_controller_node.step.control` and publishes ``infusion_rate`` (the pump command,
 ml/h, carrying this process's commander token) and ``controller/status``, both stamped ``t_k``.
 
@@ -51,8 +52,6 @@ from map_interfaces.stamp_buffer import StampBuffer
 from map_interfaces.stamps import period_ns, stamp_to_s
 from map_interfaces.values import AlarmKind, AlarmPriority, ControllerMode
 
-_INPUTS = ("map", "scheduling", "step")
-
 
 class ControllerNode(Node):
     """One controller; lockstep over topics (see the module docstring)."""
@@ -79,7 +78,9 @@ class ControllerNode(Node):
         self.h_ns = period_ns(self.h_s)
         self.k: int | None = None  # next step to answer; None until the first step is seen
         self.n_done = 0
-        self.buffer = StampBuffer(_INPUTS)
+        self.estimated = self.scenario.scheduling.source == "estimator"
+        self.sched_topic = n.ESTIMATE_TOPIC if self.estimated else n.SCHEDULING_TOPIC
+        self.buffer = StampBuffer(("map", "scheduling", "step"))
         self.pumps: dict[int, DiagnosticArray] = {}
         self.operator: list[OperatorRequest] = []
         self.finished: str | None = None
@@ -97,7 +98,7 @@ class ControllerNode(Node):
         sub = self.create_subscription
         self.sub_map = sub(FluidPressure, n.MAP_TOPIC,
                            lambda m: self._keep("map", w.delivery_ns(m), m), w.RECORDER_QOS)
-        self.sub_sched = sub(JointState, n.SCHEDULING_TOPIC,
+        self.sub_sched = sub(JointState, self.sched_topic,
                              lambda m: self._keep("scheduling", w.header_ns(m), m), w.RECORDER_QOS)
         self.sub_step = sub(JointState, n.STEP_TOPIC,
                             lambda m: self._keep("step", w.header_ns(m), m), w.RECORDER_QOS)
@@ -118,7 +119,7 @@ class ControllerNode(Node):
             (self, self.pub_rate, n.INFUSION_TOPIC, (n.PATIENT_NODE, n.RUNNER_NODE)),
             (self, self.pub_status, n.CONTROLLER_STATUS_TOPIC, (n.RUNNER_NODE,)),
             (self, self.pub_info, n.CONTROLLER_INFO_TOPIC, (n.PATIENT_NODE,))))
-        for sub, topic in ((self.sub_map, n.MAP_TOPIC), (self.sub_sched, n.SCHEDULING_TOPIC),
+        for sub, topic in ((self.sub_map, n.MAP_TOPIC), (self.sub_sched, self.sched_topic),
                            (self.sub_step, n.STEP_TOPIC)):
             if sub.get_publisher_count() < 1:
                 missing.append(f"'{topic}' writer")
@@ -180,7 +181,9 @@ class ControllerNode(Node):
     def _answer(self, ns: int) -> None:
         assert self.k is not None
         sample = w.decode_map(self.buffer.pop("map", ns))
-        rho_hat = w.decode_scheduling(self.buffer.pop("scheduling", ns))
+        sched = self.buffer.pop("scheduling", ns)
+        rho_hat = (w.decode_estimate(sched).scheduling if self.estimated
+                   else w.decode_scheduling(sched))
         reference = w.decode_step(self.buffer.pop("step", ns)).reference_mmhg
         t_s = self.k * self.h_s  # same as the in-process loop
         stamp_s = stamp_to_s(sample.stamp_ns, self.h_s, self.h_ns)

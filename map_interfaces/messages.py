@@ -13,6 +13,13 @@ from dataclasses import dataclass
 # --- JointState names (unit-suffixed, so ``echo`` output is self-describing) ------------------
 STEP_NAMES = ("reference_mmhg", "output_disturbance_mmhg", "step_index")
 SCHEDULING_NAMES = ("K_mmhg_h_per_ml", "T_s", "tau_s")
+#: ``scheduling/estimate``: every field of :class:`map_interfaces.values.SchedulingEstimate` but
+#: ``rejection`` (which travels in ``header.frame_id``); flags as 0.0 / 1.0.
+ESTIMATE_NAMES = ("t_s", "K_mmhg_h_per_ml", "T_s", "tau_s", "K_sd_mmhg_h_per_ml", "T_sd_s",
+                  "tau_sd_s", "K_T_cov_mmhg_h_per_ml_s", "bias_mmhg", "bias_sd_mmhg",
+                  "K_clamped", "T_clamped", "tau_clamped", "accepted", "excitation",
+                  "disturbance_probability", "infusion_started")
+ESTIMATE_FLAGS = ("K_clamped", "T_clamped", "tau_clamped", "accepted", "infusion_started")
 TRUTH_NAMES = ("t_s", "map_true_mmhg", "output_disturbance_mmhg", "K_mmhg_h_per_ml", "T_s", "tau_s")
 INFUSION_NAMES = ("infusion_rate_ml_per_h",)
 COMMAND_TIMEOUT_NAMES = ("step_index",)
@@ -149,6 +156,15 @@ class ControllerInfo:
     control_period_s: float
     n_steps_done: int
     commander_token: str
+    scenario_json: str
+
+
+@dataclass(frozen=True)
+class EstimatorInfo:
+    state: str
+    scenario_name: str
+    control_period_s: float
+    n_steps_done: int
     scenario_json: str
 
 

@@ -89,6 +89,10 @@ CONTROLLER_PARAMS: tuple[ScenarioParam, ...] = (
     ScenarioParam("controller.limits.max_slew_ml_per_h_per_s", none_as=0.0),
 )
 
+#: The estimator's own settings come from the scenario's ``scheduling.estimator`` section.
+ESTIMATOR_PARAMS: tuple[ScenarioParam, ...] = (
+    ScenarioParam("control_period_s"), ScenarioParam("patient.baseline_map_mmhg"))
+
 RUNNER_PARAMS: tuple[ScenarioParam, ...] = (
     ScenarioParam("seed"), ScenarioParam("duration_s"), ScenarioParam("control_period_s"))
 

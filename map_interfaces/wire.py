@@ -7,6 +7,7 @@ topic (relative)           type                            publisher            
 ``scenario/step``          sensor_msgs/JointState          scenario_runner_node        STEP
 ``map``                    sensor_msgs/FluidPressure [Pa]  map_patient_node            STEP
 ``scheduling``             sensor_msgs/JointState          map_patient_node            STEP
+``scheduling/estimate``    sensor_msgs/JointState          scheduling_estimator_node   STEP
 ``patient/truth``          sensor_msgs/JointState          map_patient_node            STEP
 ``infusion_rate``          sensor_msgs/JointState          lpv_controller_node         COMMAND
 ``controller/status``      diagnostic_msgs/DiagnosticArray lpv_controller_node         STEP
@@ -37,6 +38,8 @@ from sensor_msgs.msg import FluidPressure, JointState
 from map_interfaces import names
 from map_interfaces.messages import (
     COMMAND_TIMEOUT_NAMES,
+    ESTIMATE_FLAGS,
+    ESTIMATE_NAMES,
     FINAL_STATES,
     INFUSION_NAMES,
     RESENT_PREFIX,
@@ -46,6 +49,7 @@ from map_interfaces.messages import (
     AlarmEvent,
     ControllerInfo,
     ControllerStatus,
+    EstimatorInfo,
     InfusionCommand,
     MapSample,
     ModeEvent,
@@ -58,7 +62,12 @@ from map_interfaces.messages import (
 )
 from map_interfaces.stamps import MAX_STAMP_NS
 from map_interfaces.units import MMHG_TO_PA, pa_to_mmhg
-from map_interfaces.values import AlarmPriority, ControllerMode, SchedulingParameters
+from map_interfaces.values import (
+    AlarmPriority,
+    ControllerMode,
+    SchedulingEstimate,
+    SchedulingParameters,
+)
 
 # --------------------------------------------------------------------------------------------
 # QoS: one profile per kind of topic (docs/ros.md explains each choice).
@@ -96,6 +105,7 @@ TOPICS: dict[str, tuple[Any, QoSProfile]] = {
     names.STEP_TOPIC: (JointState, STEP_QOS),
     names.MAP_TOPIC: (FluidPressure, STEP_QOS),
     names.SCHEDULING_TOPIC: (JointState, STEP_QOS),
+    names.ESTIMATE_TOPIC: (JointState, STEP_QOS),
     names.TRUTH_TOPIC: (JointState, STEP_QOS),
     names.INFUSION_TOPIC: (JointState, COMMAND_QOS),
     names.CONTROLLER_STATUS_TOPIC: (DiagnosticArray, STEP_QOS),
@@ -107,6 +117,7 @@ TOPICS: dict[str, tuple[Any, QoSProfile]] = {
     names.PATIENT_INFO_TOPIC: (DiagnosticArray, INFO_QOS),
     names.CONTROLLER_INFO_TOPIC: (DiagnosticArray, INFO_QOS),
     names.RUNNER_INFO_TOPIC: (DiagnosticArray, INFO_QOS),
+    names.ESTIMATOR_INFO_TOPIC: (DiagnosticArray, INFO_QOS),
 }
 
 LEVEL_OK = 0
@@ -288,6 +299,22 @@ def decode_scheduling(msg: JointState) -> SchedulingParameters:
     return SchedulingParameters(*(v.get(n, math.nan) for n in SCHEDULING_NAMES))
 
 
+def encode_estimate(ns: int, e: SchedulingEstimate) -> JointState:
+    """The estimate with its sd; ``header.frame_id`` carries the rejection reason ('' = used)."""
+    msg = joint_state(ns, ESTIMATE_NAMES, [float(getattr(e, n)) for n in ESTIMATE_NAMES])
+    msg.header.frame_id = e.rejection
+    return msg
+
+
+def decode_estimate(msg: JointState) -> SchedulingEstimate:
+    """A missing name decodes to NaN (a flag to False): the controller's conservative path."""
+    v = named_values(msg)
+    values: list[Any] = [str(msg.header.frame_id) if f == "rejection" else (
+        v.get(f, 0.0) != 0.0 if f in ESTIMATE_FLAGS else v.get(f, math.nan))
+        for f in SchedulingEstimate._fields]
+    return SchedulingEstimate(*values)
+
+
 def encode_truth(ns: int, truth: Truth) -> JointState:
     return joint_state(ns, TRUTH_NAMES, (truth.t_s, truth.map_true_mmhg,
                                          truth.output_disturbance_mmhg, truth.K_mmhg_h_per_ml,
@@ -422,6 +449,20 @@ def decode_controller_info(msg: DiagnosticArray) -> ControllerInfo:
     return ControllerInfo(v.get("state", ""), v.get("controller", ""), v.get("scenario_name", ""),
                           _float(v, "control_period_s"), int(v.get("n_steps_done", "0")),
                           v.get("commander_token", ""), v.get("scenario_json", ""))
+
+
+def encode_estimator_info(level: int, i: EstimatorInfo) -> DiagnosticArray:
+    return diagnostic(0, names.ESTIMATOR_NODE, level, i.state, {
+        "state": i.state, "scenario_name": i.scenario_name,
+        "control_period_s": i.control_period_s, "n_steps_done": i.n_steps_done,
+        "scenario_json": i.scenario_json})
+
+
+def decode_estimator_info(msg: DiagnosticArray) -> EstimatorInfo:
+    v = diagnostic_values(msg)
+    return EstimatorInfo(v.get("state", ""), v.get("scenario_name", ""),
+                         _float(v, "control_period_s"), int(v.get("n_steps_done", "0")),
+                         v.get("scenario_json", ""))
 
 
 def encode_runner_info(ns: int, level: int, i: RunnerInfo) -> DiagnosticArray:

@@ -47,9 +47,8 @@ class PatientNode(Node):
         overrides.append(Parameter("use_sim_time", Parameter.Type.BOOL, True))
         super().__init__(n.PATIENT_NODE, parameter_overrides=overrides, **kwargs)
         self.scenario = declare_scenario(self, PATIENT_PARAMS)
-        self.exit_on_complete = bool(declare(
-            self, "exit_on_complete", True,
-            "Exit when the runner reports the run finished [bool]."))
+        self.exit_on_complete = bool(declare(self, "exit_on_complete", True,
+                                             "Exit when the runner reports the run finished [bool]."))
         # an outside controller (minimal contract): known by its node name only, no token
         self.external = str(declare(self, "commander_node", "", "Node name of an outside "
                                     "controller whose commands the pump applies without a "
@@ -96,11 +95,12 @@ class PatientNode(Node):
         """What is not matched yet (empty when every writer has its readers)."""
         both = (self.commander, n.RUNNER_NODE)
         optional = (n.RUNNER_NODE,) if self.external else both  # the minimal contract reads map
-        missing = missing_writers((
-            (self, self.pub_map, n.MAP_TOPIC, both),
-            (self, self.pub_sched, n.SCHEDULING_TOPIC, optional),
+        est = (n.ESTIMATOR_NODE,) if self.scenario.scheduling.source == "estimator" else ()
+        missing = missing_writers((  # with the estimator the controller does not read scheduling
+            (self, self.pub_map, n.MAP_TOPIC, both + est),
+            (self, self.pub_sched, n.SCHEDULING_TOPIC, (n.RUNNER_NODE,) if est else optional),
             (self, self.pub_truth, n.TRUTH_TOPIC, (n.RUNNER_NODE,)),
-            (self, self.pub_pump, n.PUMP_STATUS_TOPIC, optional)))
+            (self, self.pub_pump, n.PUMP_STATUS_TOPIC, optional + est)))
         if self.sub_step.get_publisher_count() < 1:
             missing.append(f"'{n.STEP_TOPIC}' writer (runner)")
         if self.sub_rate.get_publisher_count() < 1:

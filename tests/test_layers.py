@@ -28,7 +28,9 @@ def floor(module: str) -> str:
     if pkg == "map_interfaces":
         return "contract-ros" if module in CONTRACT_ROS else "contract"
     if pkg in ("map_patient_node", "lpv_controller_node"):
-        return "node" if module == f"{pkg}.node" else "core"
+        leaf = module.rsplit(".", 1)[-1]  # node.py, estimator_node.py: one process each
+        return "node" if leaf == "node" or leaf.endswith("_node") and module.count(".") == 1 \
+            else "core"
     if pkg == "gain_synthesis":
         return "core"
     for sub in ("engine", "ros", "studies"):
@@ -117,3 +119,5 @@ def test_every_module_has_a_floor() -> None:
     assert {floor(m) for m in known_modules()} <= set(FLOORS)
     assert floor("scenarios.engine.closed_loop") == "engine"
     assert floor("map_interfaces.wire") == "contract-ros"
+    assert floor("lpv_controller_node.estimator_node") == "node"
+    assert floor("lpv_controller_node.estimation.estimator") == "core"

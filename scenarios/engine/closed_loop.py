@@ -4,6 +4,10 @@ One step composes the two sides in the order of docs/architecture.md ("One step"
 nodes call the same side functions in their processes, so the two paths cannot drift apart:
 
 1. :func:`map_patient_node.step.observe` - measurement, scheduling estimate, delivered sample;
+   with ``scheduling.source: estimator`` the scheduling estimator then takes the delivered sample
+   and the rate delivered over ``[t_{k-1}, t_k)``
+   (:meth:`lpv_controller_node.estimation.estimator.SchedulingEstimator.update`) and its
+   estimate schedules the controller;
 2. :func:`lpv_controller_node.step.control` - the controller's rate for ``[t_k, t_k + h)``;
 3. :func:`map_patient_node.step.deliver` - the pump delivers it and the patient integrates.
 """
@@ -13,13 +17,14 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
+from lpv_controller_node.estimation.estimator import SchedulingEstimator, build_estimator
 from lpv_controller_node.gain_grid import GainGrid
 from lpv_controller_node.law import Controller, ControlOutput
 from lpv_controller_node.step import build_controller, control, drain_alarms
 from map_interfaces.errors import ControlLawError
 from map_interfaces.lifecycle import Stopped
 from map_interfaces.scenario import Scenario
-from map_interfaces.values import SchedulingParameters
+from map_interfaces.values import SchedulingEstimate, SchedulingParameters
 from map_patient_node.faults import FaultInjector
 from map_patient_node.patient import Measurement, Patient
 from map_patient_node.step import build_faults, build_patient, deliver, observe
@@ -50,6 +55,11 @@ class StepRecord:
     delivered_ml_per_h: float
     faults: str
     alarms: str
+    # appended with the scheduling estimator (0 and "oracle" when the oracle schedules)
+    K_sd_mmhg_h_per_ml: float = 0.0
+    T_sd_s: float = 0.0
+    tau_sd_s: float = 0.0
+    scheduling_source: str = "oracle"
 
     @staticmethod
     def columns() -> list[str]:
@@ -62,8 +72,15 @@ class StepRecord:
 def make_record(meas: Measurement, rho_hat: SchedulingParameters, reference_mmhg: float,
                 out: ControlOutput, *, map_mmhg: float | None = None,
                 map_stamp_s: float | None = None, delivered_ml_per_h: float | None = None,
-                faults: str = "", alarms: str = "") -> StepRecord:
-    """One time-series row; the keyword fields default to the fault-free values."""
+                faults: str = "", alarms: str = "",
+                estimate: SchedulingEstimate | None = None) -> StepRecord:
+    """One time-series row; the keyword fields default to the fault-free values.
+
+    With an ``estimate`` (the controller was scheduled on it) the row carries its standard
+    deviations and ``scheduling_source`` "estimator".
+    """
+    sd = (0.0, 0.0, 0.0) if estimate is None else (
+        estimate.K_sd_mmhg_h_per_ml, estimate.T_sd_s, estimate.tau_sd_s)
     return StepRecord(
         t_s=meas.t_s,
         map_mmhg=meas.map_mmhg if map_mmhg is None else map_mmhg,
@@ -86,23 +103,38 @@ def make_record(meas: Measurement, rho_hat: SchedulingParameters, reference_mmhg
         delivered_ml_per_h=out.rate_ml_per_h if delivered_ml_per_h is None else delivered_ml_per_h,
         faults=faults,
         alarms=alarms,
+        K_sd_mmhg_h_per_ml=sd[0],
+        T_sd_s=sd[1],
+        tau_sd_s=sd[2],
+        scheduling_source="oracle" if estimate is None else "estimator",
     )
 
 
 def step(patient: Patient, controller: Controller, scenario: Scenario, k: int,
-         faults: FaultInjector | None = None) -> StepRecord:
-    """Advance the closed loop by one control period from ``t_k = k h``."""
+         faults: FaultInjector | None = None, estimator: SchedulingEstimator | None = None,
+         delivered_before_ml_per_h: float | None = None) -> StepRecord:
+    """Advance the closed loop by one control period from ``t_k = k h``.
+
+    With an ``estimator`` the controller is scheduled on its estimate at ``t_k``, from the
+    delivered sample and ``delivered_before_ml_per_h``, the rate delivered over
+    ``[t_{k-1}, t_k)`` (the previous row's ``delivered_ml_per_h``; ignored at ``k = 0``).
+    """
     t_s = k * scenario.control_period_s
     obs = observe(patient, scenario, t_s, faults)
+    rho_hat, estimate = obs.rho_hat, None
+    if estimator is not None:
+        estimate = estimator.update(t_s, obs.map_mmhg, delivered_before_ml_per_h, obs.stamp_s)
+        rho_hat = estimate.scheduling
     reference = scenario.reference_at(t_s)
-    out = control(controller, t_s, obs.map_mmhg, reference, obs.rho_hat, stamp_s=obs.stamp_s)
+    out = control(controller, t_s, obs.map_mmhg, reference, rho_hat, stamp_s=obs.stamp_s)
     delivered = deliver(patient, scenario, t_s, out.rate_ml_per_h, faults)
     if faults is None:
-        return make_record(obs.measurement, obs.rho_hat, reference, out,
-                           alarms=drain_alarms(controller))
-    return make_record(obs.measurement, obs.rho_hat, reference, out, map_mmhg=obs.map_mmhg,
+        return make_record(obs.measurement, rho_hat, reference, out,
+                           alarms=drain_alarms(controller), estimate=estimate)
+    return make_record(obs.measurement, rho_hat, reference, out, map_mmhg=obs.map_mmhg,
                        map_stamp_s=obs.stamp_s, delivered_ml_per_h=delivered,
-                       faults=faults.active_kinds(t_s), alarms=drain_alarms(controller))
+                       faults=faults.active_kinds(t_s), alarms=drain_alarms(controller),
+                       estimate=estimate)
 
 
 @dataclass
@@ -128,11 +160,14 @@ def simulate(scenario: Scenario, controller_kind: str, *, gain_grid: GainGrid | 
     patient = build_patient(scenario)
     controller = build_controller(scenario, controller_kind, gain_grid)
     faults = build_faults(scenario)
+    estimator = build_estimator(scenario)
     records: list[StepRecord] = []
     n = scenario.n_steps
+    delivered: float | None = None
     try:
         for k in range(n):
-            rec = step(patient, controller, scenario, k, faults)
+            rec = step(patient, controller, scenario, k, faults, estimator, delivered)
+            delivered = rec.delivered_ml_per_h
             records.append(rec)
             if on_record is not None:
                 on_record(rec)

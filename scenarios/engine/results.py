@@ -34,7 +34,7 @@ from scenarios.engine.metrics import RunMetrics, compute_metrics
 from scenarios.engine.plots import Series, plot_run
 
 MANIFEST_SCHEMA = 1
-TEXT_COLUMNS = frozenset({"mode", "faults", "alarms"})
+TEXT_COLUMNS = frozenset({"mode", "faults", "alarms", "scheduling_source"})
 _VERSIONED = ("map-testbed", "numpy", "scipy", "cvxpy", "clarabel", "pydantic", "ros-jazzy-rclpy",
               "mcap")
 

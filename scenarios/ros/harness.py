@@ -15,8 +15,11 @@ the Fast DDS shared-memory segments the dead processes left behind. Every child 
 read end of the harness's lifeline (:class:`map_interfaces.lifecycle.Lifeline`): if this process
 dies without closing (SIGKILL), the children see it end and stop, marking the folder incomplete.
 
+A scenario scheduled on the estimator (``scheduling.source: estimator``) adds the fourth node,
+:mod:`lpv_controller_node.estimator_node`, started, watched and stopped like the other three.
+
 Process-level faults (``controller_restart``, ``intruder_publisher``): the harness starts a
-fourth process, :mod:`scenarios.ros.fault_agent`, which follows ``/clock``, kills the controller or
+further process, :mod:`scenarios.ros.fault_agent`, which follows ``/clock``, kills the controller or
 publishes as an intruder at the scenario's times, and asks the harness (``OUT/logs/fault_events``)
 to start the controller again; the runner then gets ``command_grace_s`` (default 0.3 s) so that
 steps go on while the controller is gone and the pump's watchdog decides.
@@ -40,6 +43,7 @@ from map_interfaces import params as ros_params
 from map_interfaces.lifecycle import Lifeline, Stopped, stop_signals_ignored, stop_signals_raise
 from map_interfaces.names import (
     CONTROLLER_NODE,
+    ESTIMATOR_NODE,
     FAULT_AGENT_NODE,
     NODES,
     PATIENT_NODE,
@@ -49,10 +53,12 @@ from map_interfaces.scenario import Scenario, load_scenario, resolve_scenario_pa
 from scenarios.ros.processes import DomainLock, clean_fastdds_shm
 
 MODULES = {PATIENT_NODE: "map_patient_node.node", CONTROLLER_NODE: "lpv_controller_node.node",
-           RUNNER_NODE: "scenarios.ros.runner_node", FAULT_AGENT_NODE: "scenarios.ros.fault_agent"}
+           RUNNER_NODE: "scenarios.ros.runner_node", FAULT_AGENT_NODE: "scenarios.ros.fault_agent",
+           ESTIMATOR_NODE: "lpv_controller_node.estimator_node"}
 _SCENARIO_PARAMS = {PATIENT_NODE: ros_params.PATIENT_PARAMS,
                     CONTROLLER_NODE: ros_params.CONTROLLER_PARAMS,
-                    RUNNER_NODE: ros_params.RUNNER_PARAMS}
+                    RUNNER_NODE: ros_params.RUNNER_PARAMS,
+                    ESTIMATOR_NODE: ros_params.ESTIMATOR_PARAMS}
 
 
 @dataclass
@@ -136,6 +142,9 @@ class Harness:
         self.node_params = node_params or {}
         self.namespace = namespace
         self.process_faults = [f for f in self.scenario.faults if f.process_level]
+        #: The run's nodes besides the fault agent: three, four with the estimator.
+        self.nodes: tuple[str, ...] = (
+            (*NODES, ESTIMATOR_NODE) if self.scenario.scheduling.source == "estimator" else NODES)
         if command_grace_s is None:
             command_grace_s = 0.3 if self.process_faults else 0.0
         self.external = external_controller
@@ -195,7 +204,7 @@ class Harness:
             yaml.safe_dump(self.scenario.model_dump(mode="json"), sort_keys=False),
             encoding="utf-8")
         files = {}
-        for node in NODES:
+        for node in self.nodes:
             path = self.log_dir / f"{node}.params.yaml"
             path.write_text(yaml.safe_dump(ros_params.params_yaml(node, self.params_for(node)),
                                            sort_keys=False), encoding="utf-8")
@@ -226,6 +235,8 @@ class Harness:
         files = self._files = self.write_params()
         self._t0 = time.monotonic()
         self._spawn(PATIENT_NODE, files[PATIENT_NODE], PATIENT_NODE)
+        if ESTIMATOR_NODE in files:
+            self._spawn(ESTIMATOR_NODE, files[ESTIMATOR_NODE], ESTIMATOR_NODE)
         if not self.external:
             self._spawn(CONTROLLER_NODE, files[CONTROLLER_NODE], CONTROLLER_NODE)
         elif self.external_command:
@@ -284,9 +295,10 @@ class Harness:
         dead_node: tuple[str, int] | None = None
         dead_since = 0.0
         grace = float(self.runner_params["watchdog_timeout_s"]) + 5.0
+        watched = [node for node in self.nodes if node != RUNNER_NODE]
         while runner.poll() is None:
             self._poll_events()
-            for node in (PATIENT_NODE, CONTROLLER_NODE):
+            for node in watched:
                 if node not in self.procs:
                     continue  # an outside controller the user started
                 code = self.procs[node].poll()
@@ -305,7 +317,7 @@ class Harness:
                 return self._result(124, f"timed out after {timeout_s:g} s", dead_node)
             time.sleep(0.02)
         end = time.monotonic() + 5.0
-        for node in (n for n in (PATIENT_NODE, CONTROLLER_NODE) if n in self.procs):
+        for node in (n for n in watched if n in self.procs):
             with contextlib.suppress(subprocess.TimeoutExpired):
                 self.procs[node].wait(max(end - time.monotonic(), 0.01))
             code = self.procs[node].poll()
@@ -328,7 +340,7 @@ class Harness:
         runner_err = _tail_error(self.logs[RUNNER_NODE]) if code != 0 else ""
         if runner_err:
             parts.append(runner_err)
-        for node in (PATIENT_NODE, CONTROLLER_NODE):
+        for node in (n for n in self.nodes if n != RUNNER_NODE):
             c = codes.get(node)
             if node == CONTROLLER_NODE and self._expected_exit(node):
                 continue

@@ -2,8 +2,9 @@
 effective scenario, the watchdog's diagnosis and the result row of each step.
 
 Per step ``k`` the runner waits until it holds, all for ``t_k``, the patient's ``map``,
-``scheduling``, ``patient/truth`` and ``pump/status`` and the controller's ``infusion_rate`` and
-``controller/status`` (decoded by :mod:`map_interfaces.wire`); :meth:`Answers.record` then
+``scheduling``, ``patient/truth`` and ``pump/status``, the controller's ``infusion_rate`` and
+``controller/status``, and, when the scenario schedules on the estimator, the estimator's
+``scheduling/estimate`` (decoded by :mod:`map_interfaces.wire`); :meth:`Answers.record` then
 rebuilds the row the in-process loop writes (:func:`scenarios.engine.closed_loop.make_record`).
 """
 
@@ -12,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -20,7 +21,7 @@ from typing import Any
 from lpv_controller_node.law import ControlOutput
 from map_interfaces import names as n
 from map_interfaces.errors import ScenarioError
-from map_interfaces.messages import ControllerInfo, PatientInfo
+from map_interfaces.messages import ControllerInfo, EstimatorInfo, PatientInfo
 from map_interfaces.scenario import Scenario, parse_scenario
 from map_interfaces.stamps import stamp_to_s
 from map_interfaces.values import EXTERNAL, NO_COMMAND, ControllerMode
@@ -36,12 +37,25 @@ ANSWERS = (
     (n.INFUSION_TOPIC, n.CONTROLLER_NODE),
     (n.CONTROLLER_STATUS_TOPIC, n.CONTROLLER_NODE),
     (n.PUMP_STATUS_TOPIC, n.PATIENT_NODE),
+    (n.ESTIMATE_TOPIC, n.ESTIMATOR_NODE),  # expected only when the scenario schedules on it
 )
-MEASURE_TOPICS = (n.MAP_TOPIC, n.SCHEDULING_TOPIC, n.TRUTH_TOPIC)
+#: What the controller needs before it can answer (a missing one is not a silent controller).
+MEASURE_TOPICS = (n.MAP_TOPIC, n.SCHEDULING_TOPIC, n.TRUTH_TOPIC, n.ESTIMATE_TOPIC)
 CONTROL_TOPICS = (n.INFUSION_TOPIC, n.CONTROLLER_STATUS_TOPIC)
 #: Sections of the scenario each node owns (the effective scenario merges them).
 PATIENT_SECTIONS = ("seed", "patient", "noise", "estimation", "pump")
-CONTROLLER_SECTIONS = ("controller",)
+CONTROLLER_SECTIONS = ("controller", "scheduling")
+
+
+def estimated(scenario: Scenario) -> bool:
+    """The run schedules on the estimator: a fourth process answers every step."""
+    return scenario.scheduling.source == "estimator"
+
+
+def ready_owners(scenario: Scenario, external: bool) -> tuple[str, ...]:
+    """The nodes whose latched info must say ready before the first step."""
+    owners = (n.PATIENT_NODE,) if external else (n.PATIENT_NODE, n.CONTROLLER_NODE)
+    return (*owners, n.ESTIMATOR_NODE) if estimated(scenario) else owners
 
 
 #: The runner's own parameters: (name, default, description with unit, lower, upper bound).
@@ -97,7 +111,9 @@ class Answers:
         self.scenario = scenario
         self.h_ns = period_ns
         self.external = external
-        self.expected = EXTERNAL_ANSWERS if external else ANSWERS
+        self.estimated = estimated(scenario)
+        self.expected = tuple(a for a in (EXTERNAL_ANSWERS if external else ANSWERS)
+                              if self.estimated or a[0] != n.ESTIMATE_TOPIC)
         self.store: dict[str, dict[int, Any]] = {t: {} for t, _ in ANSWERS}
         self.now_ns = 0
 
@@ -122,6 +138,9 @@ class Answers:
         h = self.scenario.control_period_s
         sample, rho_hat, truth, pump = (a[n.MAP_TOPIC][ns], a[n.SCHEDULING_TOPIC][ns],
                                         a[n.TRUTH_TOPIC][ns], a[n.PUMP_STATUS_TOPIC][ns])
+        estimate = a[n.ESTIMATE_TOPIC][ns] if self.estimated else None
+        if estimate is not None:
+            rho_hat = estimate.scheduling
         meas = Measurement(truth.t_s, sample.map_mmhg, truth.map_true_mmhg,
                            truth.output_disturbance_mmhg, truth.K_mmhg_h_per_ml, truth.T_s,
                            truth.tau_s)
@@ -147,19 +166,24 @@ class Answers:
         rec = make_record(meas, rho_hat, reference_mmhg, out, map_mmhg=sample.map_mmhg,
                           map_stamp_s=stamp_to_s(sample.stamp_ns, h, self.h_ns),
                           delivered_ml_per_h=pump.delivered_ml_per_h,
-                          faults=pump.faults, alarms=alarms)
+                          faults=pump.faults, alarms=alarms, estimate=estimate)
         if not answered:
             return dataclasses.replace(rec, mode=NO_COMMAND)
         return dataclasses.replace(rec, mode=EXTERNAL) if self.external else rec
 
 
-def effective_scenario(runner: Scenario, patient: PatientInfo, controller: ControllerInfo | None,
-                       expected_kind: str = "") -> tuple[Scenario, str]:
+def effective_scenario(runner: Scenario, infos: Mapping[str, Any], expected_kind: str = "",
+                       external: bool = False) -> tuple[Scenario, str]:
     """The run's scenario: the runner's timeline + the patient's and controller's own sections.
 
-    With no controller info (an outside controller) the controller section is the runner's and
-    the kind is ``expected_kind`` (the outside node's name).
+    ``infos`` are the nodes' latched infos by node name. With an outside controller
+    (``external``) the controller section is the runner's and the kind is ``expected_kind``
+    (the outside node's name). An estimator must have been started with the controller's
+    ``scheduling`` section.
     """
+    patient: PatientInfo = infos[n.PATIENT_NODE]
+    controller: ControllerInfo | None = None if external else infos.get(n.CONTROLLER_NODE)
+    estimator: EstimatorInfo | None = infos.get(n.ESTIMATOR_NODE)
     data = runner.model_dump(mode="json")
     pdoc = json.loads(patient.scenario_json)
     cdoc = json.loads(controller.scenario_json) if controller is not None else data
@@ -172,6 +196,13 @@ def effective_scenario(runner: Scenario, patient: PatientInfo, controller: Contr
         data[key] = pdoc[key]
     for key in CONTROLLER_SECTIONS:
         data[key] = cdoc[key]
+    if estimator is not None:
+        edoc = json.loads(estimator.scenario_json)
+        if edoc["scheduling"] != data["scheduling"] or \
+                edoc["control_period_s"] != data["control_period_s"]:
+            raise RunFailed(f"{n.ESTIMATOR_NODE} uses other scheduling settings or another "
+                            "control period than the controller: start all nodes with the "
+                            "same scenario")
     kind = (controller.controller or "?") if controller is not None else expected_kind
     if expected_kind and kind != expected_kind:
         raise RunFailed(f"{n.CONTROLLER_NODE} runs {kind!r}, the runner expects {expected_kind!r}")
@@ -215,7 +246,9 @@ def diagnose(k: int, period_s: float, watchdog_s: float, missing: list[tuple[str
         # the pump's report follows the command: the controller is the one that is silent
         waits = any(t == n.PUMP_STATUS_TOPIC for t, _ in missing)
         missing = [(t, o) for t, o in missing if t != n.PUMP_STATUS_TOPIC]
-    owners = sorted({o for _, o in missing}, key=lambda o: o != n.PATIENT_NODE)
+    order = (n.PATIENT_NODE, n.ESTIMATOR_NODE)  # the controller waits for both
+    owners = sorted({o for _, o in missing},
+                    key=lambda o: order.index(o) if o in order else len(order))
     culprit = owners[0]
     topics = [t for t, o in missing if o == culprit]
     gone = [t for t in topics if publishers(t) == 0]
@@ -223,7 +256,7 @@ def diagnose(k: int, period_s: float, watchdog_s: float, missing: list[tuple[str
         f"'{t}'" for t in gone) + ")" if gone else "it is still on the graph but silent"
     msg = (f"watchdog: {culprit} did not answer step {k} (t = {k * period_s:g} s) within "
            f"{watchdog_s:g} s: missing " + ", ".join(f"'{t}'" for t in topics) + f"; {state}")
-    if culprit == n.PATIENT_NODE and n.CONTROLLER_NODE in owners:
+    if culprit in order and n.CONTROLLER_NODE in owners:
         msg += f" ({n.CONTROLLER_NODE} waits for it)"
     if waits:
         msg += f" ({n.PATIENT_NODE}'s pump waits for its command)"

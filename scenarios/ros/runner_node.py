@@ -42,16 +42,17 @@ from scenarios.ros.lockstep import (
     effective_scenario,
     final_state,
     open_result_writer,
+    ready_owners,
 )
 from scenarios.ros.recording import RunRecording
 
 #: How each answer is decoded, and the stamp it belongs to (a re-sent MAP sample: its step).
-_DECODE = {n.MAP_TOPIC: w.decode_map, n.SCHEDULING_TOPIC: w.decode_scheduling,
-           n.TRUTH_TOPIC: w.decode_truth, n.INFUSION_TOPIC: w.decode_infusion,
-           n.CONTROLLER_STATUS_TOPIC: w.decode_controller_status,
-           n.PUMP_STATUS_TOPIC: w.decode_pump_status}
+_DECODE = {n.MAP_TOPIC: w.decode_map, n.SCHEDULING_TOPIC: w.decode_scheduling, n.TRUTH_TOPIC: w.decode_truth,
+           n.INFUSION_TOPIC: w.decode_infusion, n.CONTROLLER_STATUS_TOPIC: w.decode_controller_status,
+           n.PUMP_STATUS_TOPIC: w.decode_pump_status, n.ESTIMATE_TOPIC: w.decode_estimate}
 _INFOS = {n.PATIENT_INFO_TOPIC: (n.PATIENT_NODE, w.decode_patient_info),
-          n.CONTROLLER_INFO_TOPIC: (n.CONTROLLER_NODE, w.decode_controller_info)}
+          n.CONTROLLER_INFO_TOPIC: (n.CONTROLLER_NODE, w.decode_controller_info),
+          n.ESTIMATOR_INFO_TOPIC: (n.ESTIMATOR_NODE, w.decode_estimator_info)}
 #: Recorded only (latched event topics and the operator's requests).
 _EVENTS = (n.CONTROLLER_MODE_TOPIC, n.ALARMS_TOPIC, n.OPERATOR_TOPIC)
 
@@ -127,9 +128,9 @@ class RunnerNode(Node):
 
     # --- phases -----------------------------------------------------------------------
     def _missing_ready(self) -> list[str]:
-        owners = (n.PATIENT_NODE,) if self.external else (n.PATIENT_NODE, n.CONTROLLER_NODE)
         missing = [f"{o} ({self.infos[o].state if o in self.infos else 'not seen'})"
-                   for o in owners if o not in self.infos or self.infos[o].state != "ready"]
+                   for o in ready_owners(self.scenario, bool(self.external))
+                   if o not in self.infos or self.infos[o].state != "ready"]
         agent = any(f.process_level for f in self.scenario.faults)  # the fault agent follows /clock
         commander = self.external or n.CONTROLLER_NODE
         missing += missing_writers(
@@ -200,9 +201,8 @@ class RunnerNode(Node):
             log.info(f"waiting for {n.PATIENT_NODE} and {self.external or n.CONTROLLER_NODE} "
                      f"(namespace {self.get_namespace()})")
             self._wait_ready(executor)
-            scenario, kind = effective_scenario(
-                self.scenario, self.infos[n.PATIENT_NODE], self.infos.get(n.CONTROLLER_NODE)
-                if not self.external else None, self.external or self.settings.control_law)
+            scenario, kind = effective_scenario(self.scenario, self.infos, self.external or
+                                                self.settings.control_law, bool(self.external))
             self.writer = open_result_writer(self.settings, scenario, kind, self.get_namespace())
             out = self.writer.out_dir
             self.recording.start(out / "recording.mcap" if self.settings.record else None)

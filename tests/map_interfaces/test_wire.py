@@ -15,7 +15,7 @@ from map_interfaces import messages as m
 from map_interfaces import wire as rc
 from map_interfaces.stamps import MAX_STAMP_NS, period_ns, s_to_stamp, stamp_to_s
 from map_interfaces.units import MMHG_TO_PA, pa_to_mmhg
-from map_interfaces.values import SchedulingParameters
+from map_interfaces.values import ESTIMATE_REJECTIONS, SchedulingEstimate, SchedulingParameters
 
 any_float = st.floats(allow_nan=True, allow_infinity=True)
 text = st.text(alphabet=st.characters(blacklist_categories=("Cs",), blacklist_characters="\x00"),
@@ -236,6 +236,30 @@ def test_info_codecs(state: str, name: str, seed: int, period: float, done: int,
     assert rc.decode_controller_info(_cdr(rc.encode_controller_info(1, c))) == c
     for r in (m.RunnerInfo(state, name), m.RunnerInfo(state, name, doc, done)):
         assert rc.decode_runner_info(_cdr(rc.encode_runner_info(0, 2, r))) == r
+
+
+@settings(max_examples=40, deadline=None)
+@given(ns_values, st.lists(finite, min_size=12, max_size=12), st.lists(st.booleans(), min_size=5,
+       max_size=5), st.sampled_from(ESTIMATE_REJECTIONS))
+def test_estimate_codec(ns: int, values: list[float], flags: list[bool], rejection: str) -> None:
+    v = SchedulingEstimate(*values[:10], *flags[:4], rejection, *values[10:], flags[4])
+    msg = _cdr(rc.encode_estimate(ns, v))
+    got = rc.decode_estimate(msg)
+    assert got == v and rc.header_ns(msg) == ns
+    assert [type(x) for x in got] == [type(x) for x in v]  # flags stay bool
+    assert got.scheduling == SchedulingParameters(v.K_mmhg_h_per_ml, v.T_s, v.tau_s)
+
+
+def test_estimate_with_missing_names_decodes_to_nan() -> None:
+    got = rc.decode_estimate(rc.joint_state(0, ["K_mmhg_h_per_ml"], [0.4]))
+    assert got.K_mmhg_h_per_ml == 0.4 and math.isnan(got.tau_s) and not got.accepted
+
+
+@settings(max_examples=30, deadline=None)
+@given(word, word, finite, counts, word)
+def test_estimator_info_codec(state: str, name: str, period: float, done: int, doc: str) -> None:
+    v = m.EstimatorInfo(state, name, period, done, doc)
+    assert rc.decode_estimator_info(_cdr(rc.encode_estimator_info(1, v))) == v
 
 
 def test_every_topic_has_a_type_and_qos() -> None:

@@ -43,7 +43,7 @@ def _lookup(prefix_path: str) -> dict[str, str]:
     return dict(json.loads(res.stdout))
 
 
-def test_ros2_run_lookup_finds_the_three_executables(tmp_path: Path,
+def test_ros2_run_lookup_finds_the_executables(tmp_path: Path,
                                                      ros_env: dict[str, str]) -> None:
     prefix = tmp_path / "prefix"
     subprocess.run([sys.executable, "setup.py", "-q", "install_data", "--install-dir",
@@ -62,4 +62,10 @@ def test_ros2_run_lookup_finds_the_three_executables(tmp_path: Path,
     res = subprocess.run([found["map_patient_node"], "--ros-args"], env=ros_env,
                          capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and "scenario_file" in res.stderr
+    # the fourth node, beside the controller in its package
+    estimator = prefix / "lib" / "lpv_controller_node" / "scheduling_estimator_node"
+    assert os.access(estimator, os.X_OK), estimator
+    res = subprocess.run([str(estimator), "--ros-args"], env=ros_env, capture_output=True,
+                         text=True, timeout=60)
+    assert res.returncode == 2 and "scheduling_estimator_node: error" in res.stderr
 
