@@ -19,7 +19,13 @@ from lpv_controller_node.registry import canonical
 from map_interfaces.errors import MapTestbedConfigError
 from map_interfaces.lifecycle import Stopped, stop_signals_raise
 from map_interfaces.scenario import Scenario, load_scenario
-from scenarios.engine.law_options import add_law_arguments, law_params, with_law_params
+from scenarios.engine.law_options import (
+    add_law_arguments,
+    add_scheduling_argument,
+    law_params,
+    scheduling_override,
+    with_law_params,
+)
 
 # Modules that add subcommands through ``add_subcommands(subparsers)``.
 _PLUGINS = ("gain_synthesis.cli", "scenarios.ros.commands", "scenarios.studies.commands")
@@ -59,7 +65,8 @@ def simulate_to_folder(scenario: Scenario, controller_kind: str, out_dir: Path, 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
-    overrides = {k: v for k, v in (("duration_s", args.duration_s), ("seed", args.seed))
+    overrides = {k: v for k, v in (("duration_s", args.duration_s), ("seed", args.seed),
+                                   ("scheduling", scheduling_override(scenario, args.scheduling)))
                  if v is not None}
     if overrides:
         scenario = scenario.with_overrides(**overrides)
@@ -119,6 +126,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="control law: lpv, pi, manual, smith-pi, ... (map-testbed controllers), "
                         "package.module:Class or file.py:Class (default: the scenario's first)")
     add_law_arguments(p)
+    add_scheduling_argument(p)
     p.add_argument("--out", required=True, help="result folder to write")
     p.add_argument("--duration-s", type=float, help="override the scenario duration [s]")
     p.add_argument("--seed", type=int, help="override the scenario seed")

@@ -1,6 +1,7 @@
-"""The patient and controller nodes in ONE process and one executor, with a stub runner
-(ros2/examples' composed.py pattern): readiness, stamp buffering and the lockstep protocol are
-tested without separate processes, and the rows equal the in-process loop's."""
+"""The patient and controller nodes (and the estimator node, when the scenario schedules on it)
+in ONE process and one executor, with a stub runner (ros2/examples' composed.py pattern):
+readiness, stamp buffering and the lockstep protocol are tested without separate processes, and
+the rows equal the in-process loop's."""
 
 from __future__ import annotations
 
@@ -62,13 +63,15 @@ class StubRunner:
                 (n.TRUTH_TOPIC, JointState, w.decode_truth),
                 (n.INFUSION_TOPIC, JointState, w.decode_infusion),
                 (n.CONTROLLER_STATUS_TOPIC, DiagnosticArray, w.decode_controller_status),
-                (n.PUMP_STATUS_TOPIC, DiagnosticArray, w.decode_pump_status)):
+                (n.PUMP_STATUS_TOPIC, DiagnosticArray, w.decode_pump_status),
+                (n.ESTIMATE_TOPIC, JointState, w.decode_estimate)):
             self.got[topic] = {}
             self.node.create_subscription(
                 msg_type, topic, lambda m, t=topic, d=decode: self.got[t].__setitem__(
                     w.header_ns(m), d(m)), w.RECORDER_QOS)
         for topic, decode in ((n.PATIENT_INFO_TOPIC, w.decode_patient_info),
-                              (n.CONTROLLER_INFO_TOPIC, w.decode_controller_info)):
+                              (n.CONTROLLER_INFO_TOPIC, w.decode_controller_info),
+                              (n.ESTIMATOR_INFO_TOPIC, w.decode_estimator_info)):
             self.node.create_subscription(
                 DiagnosticArray, topic, lambda m, t=topic, d=decode: self.ready.__setitem__(
                     t, d(m).state), w.RECORDER_INFO_QOS)
@@ -79,23 +82,30 @@ class StubRunner:
             self.scenario.reference_at(t), self.scenario.disturbance_at(t), k)))
 
 
-def test_patient_and_controller_nodes_in_one_process(context: Any, tmp_path: Path) -> None:
+@pytest.mark.parametrize("source", ["oracle", "estimator"])
+def test_patient_and_controller_nodes_in_one_process(context: Any, tmp_path: Path,
+                                                     source: str) -> None:
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
 
+    from lpv_controller_node.estimator_node import EstimatorNode
     from lpv_controller_node.node import ControllerNode
     from map_patient_node.node import PatientNode
     from scenarios.engine.closed_loop import simulate
 
     path = tmp_path / "composed.yaml"
-    path.write_text(yaml.safe_dump(SCENARIO), encoding="utf-8")
+    path.write_text(yaml.safe_dump({**SCENARIO, "scheduling": {"source": source}}),
+                    encoding="utf-8")
     scenario = load_scenario(path)
     over = [Parameter("scenario_file", value=str(path))]
     patient = PatientNode(context=context, parameter_overrides=over)
     controller = ControllerNode(context=context, parameter_overrides=over)
+    nodes: list[Any] = [patient, controller]
+    if source == "estimator":
+        nodes.append(EstimatorNode(context=context, parameter_overrides=over))
     runner = StubRunner(context, scenario)
     ex = SingleThreadedExecutor(context=context)
-    for node in (patient, controller, runner.node):
+    for node in (*nodes, runner.node):
         ex.add_node(node)
 
     def spin_until(cond: Any, what: str, timeout_s: float = 20.0) -> None:
@@ -103,12 +113,13 @@ def test_patient_and_controller_nodes_in_one_process(context: Any, tmp_path: Pat
         while not cond():
             assert time.monotonic() < end, f"timed out waiting for {what}"
             ex.spin_once(timeout_sec=0.01)
-            patient.poll()
-            controller.poll()
+            for node in nodes:
+                node.poll()
 
+    infos = [n.PATIENT_INFO_TOPIC, n.CONTROLLER_INFO_TOPIC] + (
+        [n.ESTIMATOR_INFO_TOPIC] if source == "estimator" else [])
     try:
-        spin_until(lambda: runner.ready.get(n.PATIENT_INFO_TOPIC) == "ready"
-                   and runner.ready.get(n.CONTROLLER_INFO_TOPIC) == "ready", "readiness")
+        spin_until(lambda: all(runner.ready.get(t) == "ready" for t in infos), "readiness")
         # nothing moves before a step is published
         assert patient.k == 0 and controller.n_done == 0
         for k in range(scenario.n_steps):
@@ -123,6 +134,12 @@ def test_patient_and_controller_nodes_in_one_process(context: Any, tmp_path: Pat
             assert got[n.TRUTH_TOPIC][ns].map_true_mmhg == rec.map_true_mmhg
             assert got[n.CONTROLLER_STATUS_TOPIC][ns].x_e_mmhg_s == rec.x_e_mmhg_s
             assert got[n.PUMP_STATUS_TOPIC][ns].delivered_ml_per_h == rec.delivered_ml_per_h
+            if source == "estimator":  # the controller was scheduled on the estimate of t_k
+                est = got[n.ESTIMATE_TOPIC][ns]
+                assert (est.K_mmhg_h_per_ml, est.tau_s, est.tau_sd_s) == \
+                    (rec.K_est_mmhg_h_per_ml, rec.tau_est_s, rec.tau_sd_s)
+        assert (rec.scheduling_source, len(got[n.ESTIMATE_TOPIC])) == \
+            ((source, scenario.n_steps) if source == "estimator" else (source, 0))
         assert patient.k == controller.n_done == scenario.n_steps
         # a late, duplicated step message is refused by the buffers (its step is done)
         runner.publish_step(0)
@@ -131,5 +148,5 @@ def test_patient_and_controller_nodes_in_one_process(context: Any, tmp_path: Pat
         assert patient.k == scenario.n_steps and controller.n_done == scenario.n_steps
     finally:
         ex.shutdown()
-        for node in (patient, controller, runner.node):
+        for node in (*nodes, runner.node):
             node.destroy_node()

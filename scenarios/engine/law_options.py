@@ -1,10 +1,12 @@
-"""Command-line options that choose a control law and its parameters (shared by the commands).
+"""Command-line options that choose a control law, its parameters and its scheduling source
+(shared by the commands).
 
 ``--controller SPEC`` names the law (lpv_controller_node.registry); ``--law-param NAME=VALUE``
 (repeatable; VALUE is read as YAML: ``2.5``, ``true``, ``[1, 2]``) and ``--law-params FILE.yaml``
 (a mapping ``spec -> {name: value}``) set the parameters of the laws built as
 ``Class(config, **params)``. Both end up in the scenario's ``controller.law_params``, so every
 path (in-process, the controller node, Dask workers) builds the law from the same scenario.
+``--scheduling oracle|estimator`` sets the scenario's ``scheduling.source``.
 """
 
 from __future__ import annotations
@@ -28,6 +30,20 @@ def add_law_arguments(parser: argparse.ArgumentParser) -> None:
                         help="a parameter of the chosen user law (repeatable; VALUE as YAML)")
     parser.add_argument("--law-params", metavar="FILE",
                         help="YAML mapping controller spec -> {parameter: value}")
+
+
+def add_scheduling_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--scheduling", choices=("oracle", "estimator"),
+                        help="schedule the controller on the patient's true parameters (oracle) "
+                             "or on the scheduling estimator (default: the scenario's "
+                             "scheduling.source)")
+
+
+def scheduling_override(scenario: Scenario, source: str | None) -> dict[str, Any] | None:
+    """The scenario's ``scheduling`` section with ``source`` (None: no override)."""
+    if source is None:
+        return None
+    return {**scenario.scheduling.model_dump(mode="json"), "source": source}
 
 
 def law_params(args: argparse.Namespace, specs: Sequence[str]) -> dict[str, dict[str, Any]]:

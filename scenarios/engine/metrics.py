@@ -132,3 +132,115 @@ def compute_metrics(t_s: NDArray[np.float64], map_true_mmhg: NDArray[np.float64]
         mean_steady_state_error_mmhg=_mean([s.steady_state_error_mmhg for s in steps]),
         steps=steps,
     )
+
+
+# --- the scheduling estimator -------------------------------------------------------------------
+#: Convergence tolerances of the estimates: |error| within 15 % (K), 20 % (T), 10 s (tau).
+ESTIMATE_TOLERANCES = {"K": 15.0, "T": 20.0, "tau": 10.0}
+#: Accuracy is judged after the first 10 minutes of infusion.
+WINDOW_AFTER_INFUSION_S = 600.0
+#: The infusion starts at the first delivered rate of at least 1 ml/h (the disturbance scenario
+#: starts with noise-driven rates of a few 0.01 ml/h).
+INFUSION_THRESHOLD_ML_PER_H = 1.0
+
+
+@dataclass(frozen=True)
+class EstimationMetrics:
+    """Accuracy of the scheduling estimates against the truth in one run.
+
+    Errors are per-run medians and 90th percentiles over ``t >= infusion start + 10 min`` of
+    ``|K_hat - K| / K`` and ``|T_hat - T| / T`` [%] and ``|tau_hat - tau|`` [s] (the estimates
+    the controller was scheduled on, projected onto the box). Convergence: the time after the
+    infusion start from which the error stays within :data:`ESTIMATE_TOLERANCES` to the end of
+    the run (NaN: it never does; strict: a late excursion counts). Coverage: the share of the
+    window in which the truth lies within estimate +- 2 sd.
+    """
+
+    infusion_start_s: float
+    K_err_median_pct: float
+    K_err_p90_pct: float
+    T_err_median_pct: float
+    T_err_p90_pct: float
+    tau_err_median_s: float
+    tau_err_p90_s: float
+    K_converge_s: float
+    T_converge_s: float
+    tau_converge_s: float
+    K_coverage_fraction: float
+    T_coverage_fraction: float
+    tau_coverage_fraction: float
+
+    def to_dict(self) -> dict[str, object]:
+        return {k: _jsonable(v) for k, v in asdict(self).items()}
+
+
+def infusion_start_s(t_s: NDArray[np.float64], rate_ml_per_h: NDArray[np.float64],
+                     threshold_ml_per_h: float = INFUSION_THRESHOLD_ML_PER_H) -> float:
+    """Time of the first delivered rate of at least ``threshold_ml_per_h`` (inf: never)."""
+    idx = np.flatnonzero(np.asarray(rate_ml_per_h, dtype=float) >= threshold_ml_per_h)
+    return float(np.asarray(t_s)[idx[0]]) if idx.size else math.inf
+
+
+def converge_time_s(t_s: NDArray[np.float64], err: NDArray[np.float64], tol: float,
+                    t0_s: float) -> float:
+    """First time after ``t0_s`` from which ``err <= tol`` to the end, minus ``t0_s`` (NaN if
+    the last sample is out)."""
+    t = np.asarray(t_s, dtype=float)
+    bad = np.flatnonzero((t >= t0_s) & (np.asarray(err) > tol))
+    if bad.size == 0:
+        return 0.0
+    if bad[-1] == t.size - 1:
+        return math.nan
+    return float(t[bad[-1] + 1] - t0_s)
+
+
+def estimation_metrics(series: dict[str, NDArray[np.float64]]) -> EstimationMetrics:
+    """:class:`EstimationMetrics` of a run's series (the time-series columns)."""
+    t = np.asarray(series["t_s"], dtype=float)
+    t0 = infusion_start_s(t, series["delivered_ml_per_h"])
+    win = t >= t0 + WINDOW_AFTER_INFUSION_S
+    values: dict[str, float] = {"infusion_start_s": t0}
+    for name, true, est, sd, rel in (
+            ("K", "K_mmhg_h_per_ml", "K_est_mmhg_h_per_ml", "K_sd_mmhg_h_per_ml", True),
+            ("T", "T_s", "T_est_s", "T_sd_s", True), ("tau", "tau_s", "tau_est_s", "tau_sd_s", False)):
+        x, x_hat = np.asarray(series[true], dtype=float), np.asarray(series[est], dtype=float)
+        err = np.abs(x_hat - x) / x * 100.0 if rel else np.abs(x_hat - x)
+        unit = "pct" if rel else "s"
+        values[f"{name}_err_median_{unit}"] = float(np.median(err[win])) if win.any() else math.nan
+        values[f"{name}_err_p90_{unit}"] = float(np.percentile(err[win], 90)) if win.any() else math.nan
+        values[f"{name}_converge_s"] = (converge_time_s(t, err, ESTIMATE_TOLERANCES[name], t0)
+                                        if math.isfinite(t0) else math.nan)
+        inside = np.abs(x_hat - x) <= 2.0 * np.asarray(series[sd], dtype=float)
+        values[f"{name}_coverage_fraction"] = float(np.mean(inside[win])) if win.any() else math.nan
+    return EstimationMetrics(**values)
+
+
+@dataclass(frozen=True)
+class DelayJumpMetrics:
+    """The delay estimate around a jump of the true delay at ``jump_s``: median |error| [s]
+    before it, over the first ``window_s`` after it and later, and the time after the jump from
+    which the error stays within ``tolerance_s`` to the end (NaN: never)."""
+
+    tau_before_s: float
+    tau_after_s: float
+    err_before_median_s: float
+    err_first_window_median_s: float
+    err_later_median_s: float
+    reconverge_s: float
+
+
+def delay_jump_metrics(t_s: NDArray[np.float64], tau_s: NDArray[np.float64],
+                       tau_est_s: NDArray[np.float64], jump_s: float, window_s: float = 600.0,
+                       tolerance_s: float = ESTIMATE_TOLERANCES["tau"]) -> DelayJumpMetrics:
+    t = np.asarray(t_s, dtype=float)
+    tau, err = np.asarray(tau_s, dtype=float), np.abs(np.asarray(tau_est_s) - np.asarray(tau_s))
+    before, first = t < jump_s, (t >= jump_s) & (t < jump_s + window_s)
+    later = t >= jump_s + window_s
+
+    def med(mask: NDArray[np.bool_]) -> float:
+        return float(np.median(err[mask])) if mask.any() else math.nan
+
+    i = int(np.searchsorted(t, jump_s))
+    return DelayJumpMetrics(float(tau[max(i - 1, 0)]), float(tau[min(i, t.size - 1)]),
+                            med(before), med(first), med(later),
+                            converge_time_s(t, err, tolerance_s, jump_s))

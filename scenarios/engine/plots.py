@@ -1,5 +1,6 @@
 """PNG figures of runs: MAP vs reference and infusion (like the paper's Figs. 3, 5, 6), scheduling
-parameters, and the output-disturbance profile (like Fig. 4)."""
+parameters, the scheduling estimator's estimates against the truth, and the output-disturbance
+profile (like Fig. 4)."""
 
 from __future__ import annotations
 
@@ -22,8 +23,15 @@ def _minutes(t_s: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.asarray(t_s, dtype=float) / 60.0
 
 
+def scheduled_on_estimator(series: Series) -> bool:
+    """The run's controller was scheduled on the estimator (``scheduling_source`` column)."""
+    source = series.get("scheduling_source")
+    return source is not None and len(source) > 0 and str(source[0]) == "estimator"
+
+
 def plot_run(series: Series, title: str, out_dir: Path, controller_kind: str) -> list[Path]:
-    """Write ``map_infusion.png`` and ``scheduling.png`` for one run; return their paths."""
+    """Write ``map_infusion.png`` and ``scheduling.png`` for one run, and ``estimation.png``
+    when it was scheduled on the estimator; return their paths."""
     out_dir.mkdir(parents=True, exist_ok=True)
     t = _minutes(series["t_s"])
     color = COLORS.get(controller_kind, "tab:blue")
@@ -65,7 +73,42 @@ def plot_run(series: Series, title: str, out_dir: Path, controller_kind: str) ->
     p2 = out_dir / "scheduling.png"
     fig.savefig(p2, dpi=110)
     plt.close(fig)
+    if scheduled_on_estimator(series):
+        return [p1, p2, plot_estimation(series, title, out_dir / "estimation.png")]
     return [p1, p2]
+
+
+def plot_estimation(series: Series, title: str, path: Path) -> Path:
+    """The estimates of K, T, tau (what the controller was scheduled on) against the truth,
+    with their +-2 sd bands, and the delivered rate that excited them."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    t = _minutes(series["t_s"])
+    fig, axes = plt.subplots(4, 1, figsize=(9, 8.5), sharex=True)
+    for ax, key, est, sd, label in (
+        (axes[0], "K_mmhg_h_per_ml", "K_est_mmhg_h_per_ml", "K_sd_mmhg_h_per_ml", "K [mmHg h/ml]"),
+        (axes[1], "T_s", "T_est_s", "T_sd_s", "T [s]"),
+        (axes[2], "tau_s", "tau_est_s", "tau_sd_s", "tau [s]"),
+    ):
+        mid, half = np.asarray(series[est], dtype=float), 2.0 * np.asarray(series[sd], dtype=float)
+        ax.fill_between(t, mid - half, mid + half, color="tab:orange", alpha=0.25, lw=0,
+                        label="estimate +- 2 sd")
+        ax.plot(t, mid, color="tab:orange", lw=1.1, label="estimate")
+        ax.plot(t, series[key], color="k", lw=1.2, ls="--", label="true")
+        lo, hi = np.nanpercentile(np.concatenate([series[key], mid]), [0.5, 99.5])
+        pad = 0.25 * max(hi - lo, 1e-3 * max(abs(hi), 1.0))
+        ax.set_ylim(lo - pad, hi + pad)
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8, loc="best")
+    axes[3].step(t, series["delivered_ml_per_h"], color="tab:blue", where="post", lw=1.0)
+    axes[3].set_ylabel("delivered [ml/h]")
+    axes[3].set_xlabel("time [min]")
+    axes[3].grid(alpha=0.3)
+    axes[0].set_title(f"{title}: scheduling estimates vs truth")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def plot_comparison(runs: Sequence[tuple[str, Series]], title: str, path: Path) -> Path:

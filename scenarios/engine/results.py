@@ -7,6 +7,7 @@ Layout::
     DIR/metrics.json      scenarios.engine.metrics.RunMetrics
     DIR/map_infusion.png  MAP vs reference and infusion
     DIR/scheduling.png    K, T, tau (true and estimated) and d_o
+    DIR/estimation.png    estimates with +-2 sd bands vs truth (runs scheduled on the estimator)
     DIR/summary.md        short human summary
 
 The manifest is written first with ``"complete": false`` and rewritten at the end; rows are
@@ -30,8 +31,8 @@ from lpv_controller_node.gain_grid import file_sha256
 from lpv_controller_node.step import gain_grid_path
 from map_interfaces.scenario import Scenario
 from scenarios.engine.closed_loop import StepRecord
-from scenarios.engine.metrics import RunMetrics, compute_metrics
-from scenarios.engine.plots import Series, plot_run
+from scenarios.engine.metrics import RunMetrics, compute_metrics, estimation_metrics
+from scenarios.engine.plots import Series, plot_run, scheduled_on_estimator
 
 MANIFEST_SCHEMA = 1
 TEXT_COLUMNS = frozenset({"mode", "faults", "alarms", "scheduling_source"})
@@ -122,9 +123,11 @@ class ResultWriter:
             if self.rows > 0:
                 series = read_timeseries(self.out_dir)
                 metrics = metrics_of(series, self.scenario)
+                doc: dict[str, Any] = {"complete": complete, **metrics.to_dict()}
+                if scheduled_on_estimator(series):
+                    doc["estimation"] = estimation_metrics(series).to_dict()
                 (self.out_dir / "metrics.json").write_text(
-                    json.dumps({"complete": complete, **metrics.to_dict()}, indent=2) + "\n",
-                    encoding="utf-8")
+                    json.dumps(doc, indent=2) + "\n", encoding="utf-8")
                 if plots:
                     title = f"{self.scenario.name} ({self.controller_kind})"
                     if not complete:
@@ -152,6 +155,8 @@ class ResultWriter:
             lines += [f"| {k} | {format_value(v)} |" for k, v in metrics.to_dict().items() if k != "steps"]
             lines += ["", "![MAP and infusion](map_infusion.png)", "",
                       "![scheduling](scheduling.png)"]
+            if (self.out_dir / "estimation.png").exists():
+                lines += ["", "![estimates vs truth](estimation.png)"]
         (self.out_dir / "summary.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 

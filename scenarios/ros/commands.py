@@ -13,7 +13,13 @@ from typing import Any
 
 from lpv_controller_node.registry import canonical, slug
 from map_interfaces.scenario import load_scenario
-from scenarios.engine.law_options import add_law_arguments, law_params, with_law_params
+from scenarios.engine.law_options import (
+    add_law_arguments,
+    add_scheduling_argument,
+    law_params,
+    scheduling_override,
+    with_law_params,
+)
 
 DEMO_SCENARIOS = ("paper_tracking", "paper_disturbance_noise", "paper_delay_underestimate")
 DEMO_CONTROLLERS = ("lpv", "pi", "smith-pi")
@@ -34,13 +40,16 @@ def _overrides(scenario_name: str, controller: str | None, args: argparse.Namesp
 def _cmd_run(args: argparse.Namespace) -> int:
     from scenarios.ros.harness import run_scenario
 
-    kind, overrides = _overrides(args.scenario, args.controller, args,
-                                 duration_s=args.duration_s, seed=args.seed)
+    kind, overrides = _overrides(args.scenario, args.controller, args, duration_s=args.duration_s,
+                                 seed=args.seed, scheduling=scheduling_override(
+                                     load_scenario(args.scenario), args.scheduling))
     external = {}
     if args.external_controller:
         external = {"external_controller": args.external_controller,
                     "external_command": shlex.split(args.external_command or "")}
-    print(f"map-testbed run: {args.scenario} in 3 processes -> {args.out}", file=sys.stderr)
+    source = args.scheduling or load_scenario(args.scenario).scheduling.source
+    print(f"map-testbed run: {args.scenario} in {4 if source == 'estimator' else 3} processes -> "
+          f"{args.out}", file=sys.stderr)
     result = run_scenario(args.scenario, args.out, controller=kind,
                           scenario_overrides=overrides or None, namespace=args.namespace,
                           real_time_factor=args.real_time_factor,
@@ -102,11 +111,13 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 def add_subcommands(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = subparsers.add_parser(
-        "run", help="run a scenario across three ROS 2 processes",
-        description="Start map_patient_node, lpv_controller_node and scenario_runner_node as "
-                    "separate processes in an isolated ROS domain, run SCENARIO in lockstep on "
-                    "simulated time and write DIR (manifest, CSV, metrics, plots, summary, "
-                    "recording.mcap, logs/). Exits non-zero with a message if a node dies.")
+        "run", help="run a scenario across three ROS 2 processes (four with the estimator)",
+        description="Start map_patient_node, lpv_controller_node and scenario_runner_node (and "
+                    "scheduling_estimator_node when the controller is scheduled on the "
+                    "estimator) as separate processes in an isolated ROS domain, run SCENARIO "
+                    "in lockstep on simulated time and write DIR (manifest, CSV, metrics, plots, "
+                    "summary, recording.mcap, logs/). Exits non-zero with a message if a node "
+                    "dies.")
     p.add_argument("scenario", help="scenario YAML file or shipped name (e.g. paper_tracking)")
     p.add_argument("--out", required=True, help="result folder")
     p.add_argument("--controller", metavar="SPEC",
@@ -114,6 +125,7 @@ def add_subcommands(subparsers: argparse._SubParsersAction) -> None:  # type: ig
                         "(map-testbed controllers), package.module:Class or file.py:Class "
                         "(default: the scenario's first controller)")
     add_law_arguments(p)
+    add_scheduling_argument(p)
     p.add_argument("--external-controller", metavar="NODE",
                    help="an outside controller node (the minimal contract, docs/controllers.md) "
                         "commands the pump instead of lpv_controller_node; NODE is its node name")

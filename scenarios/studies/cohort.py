@@ -42,7 +42,7 @@ from map_interfaces.scenario import Scenario, load_scenario, parse_scenario
 from map_patient_node.step import patient_coefficients
 from scenarios.engine.closed_loop import simulate
 from scenarios.engine.law_options import with_law_params
-from scenarios.engine.metrics import compute_metrics
+from scenarios.engine.metrics import compute_metrics, delay_jump_metrics, estimation_metrics
 from scenarios.studies.envelope import DesignEnvelope, design_envelope, exposure_flags
 
 RECORD_SCHEMA = 1
@@ -196,13 +196,22 @@ def run_values(series: Mapping[str, np.ndarray], scenario: Scenario) -> dict[str
         max_abs_dtau_dt_s_per_s=_max_abs_rate(tau, t),
         scheduling_clamped_samples=float(np.sum(series["scheduling_clamped"])),
     )
+    if scenario.scheduling.source == "estimator":  # the estimates' accuracy, prefixed est_
+        out.update({f"est_{k}": float(v) if isinstance(v, int | float) else math.nan
+                    for k, v in estimation_metrics(dict(series)).to_dict().items()})
+        if scenario.patient.delay_scale_changes:  # the delay estimate around the first jump
+            jump = delay_jump_metrics(t, tau, series["tau_est_s"],
+                                      scenario.patient.delay_scale_changes[0].t_s)
+            out.update({f"jump_{k}": float(v) for k, v in asdict(jump).items()})
     return out
 
 
 def series_of(records: Sequence[Any]) -> dict[str, np.ndarray]:
     """Column arrays of a list of :class:`~scenarios.engine.closed_loop.StepRecord`."""
     cols = ("t_s", "map_true_mmhg", "map_mmhg", "reference_mmhg", "infusion_ml_per_h",
-            "output_disturbance_mmhg", "K_mmhg_h_per_ml", "T_s", "tau_s", "scheduling_clamped")
+            "output_disturbance_mmhg", "K_mmhg_h_per_ml", "T_s", "tau_s", "scheduling_clamped",
+            "delivered_ml_per_h", "K_est_mmhg_h_per_ml", "T_est_s", "tau_est_s",
+            "K_sd_mmhg_h_per_ml", "T_sd_s", "tau_sd_s")
     out = {c: np.asarray([getattr(rec, c) for rec in records], dtype=float) for c in cols}
     out["mode"] = np.asarray([rec.mode for rec in records], dtype=object)
     return out
