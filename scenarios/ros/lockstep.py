@@ -1,5 +1,6 @@
 """The runner's lockstep bookkeeping, without rclpy: answers by stamp, readiness of the run, the
-effective scenario, the watchdog's diagnosis and the result row of each step.
+effective scenario, the watchdog's diagnosis, the result row of each step and the pacing (spin
+loops on any executor with ``spin_once``).
 
 Per step ``k`` the runner waits until it holds, all for ``t_k``, the patient's ``map``,
 ``scheduling``, ``patient/truth`` and ``pump/status`` and the controller's ``infusion_rate`` and
@@ -12,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -59,6 +61,13 @@ RUNNER_SETTINGS: tuple[tuple[str, object, str, float | None, float | None], ...]
      0.0, 3600.0),
     ("external_controller", "", "Node name of an outside controller that follows the minimal "
      "contract (docs/controllers.md); '' = the shipped lpv_controller_node.", None, None),
+    ("live", False, "Serve the bed live over the Foxglove WebSocket protocol, view only "
+     "(scenarios.ros.live) [bool].", None, None),
+    ("live_host", "127.0.0.1", "Address the live view binds to; anything but loopback is "
+     "reachable from other machines.", None, None),
+    ("live_port", 8765, "TCP port of the live view; 0 = any free port (logged) [-].", 0, 65535),
+    ("live_max_rate_hz", 100.0, "Most steps per wall second the live view shows (the recording "
+     "keeps every step); 0 = every step [1/s].", 0.0, 1e6),
 )
 
 
@@ -75,6 +84,10 @@ class RunnerSettings:
     plots: bool
     command_grace_s: float
     external_controller: str
+    live: bool
+    live_host: str
+    live_port: int
+    live_max_rate_hz: float
 
 
 class RunFailed(RuntimeError):
@@ -192,6 +205,22 @@ def open_result_writer(settings: RunnerSettings, scenario: Scenario, kind: str,
         "ros": {"namespace": namespace,
                 "recording": "recording.mcap" if settings.record else None,
                 "real_time_factor": settings.real_time_factor}})
+
+
+def pace(executor: Any, wall0: float, t_s: float, real_time_factor: float) -> None:
+    """Real-time pacing: spin until step ``t_s`` is due, ``t_s / X`` wall seconds after step 0
+    (``wall0``, monotonic); X = ``real_time_factor``, 0 = no pacing."""
+    if real_time_factor > 0.0:
+        target = wall0 + t_s / real_time_factor
+        while (left := target - time.monotonic()) > 0:
+            executor.spin_once(timeout_sec=min(left, 0.1))
+
+
+def spin_while(executor: Any, busy: Callable[[], bool], timeout_s: float) -> None:
+    """Spin in 50 ms slices while ``busy()`` holds, at most ``timeout_s`` wall seconds."""
+    deadline = time.monotonic() + timeout_s
+    while busy() and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.05)
 
 
 def controller_silent(missing: list[tuple[str, str]]) -> bool:

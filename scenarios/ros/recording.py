@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
@@ -150,32 +150,51 @@ class McapRecorder:
             self._file.close()
 
 
+class MessageSink(Protocol):
+    """What else gets every recorded message (the live view, :mod:`scenarios.ros.live`)."""
+
+    def write(self, topic: str, ns: int, data: bytes) -> None: ...
+
+    def close(self) -> None: ...
+
+
 class RunRecording:
     """The runner's recording: raw CDR messages per topic, kept in memory until :meth:`open`.
 
     Messages that arrive before the result folder exists (readiness, latched infos) are kept and
     written first (:meth:`start`); channels are registered on first use with the topic's type and
     publisher QoS (:data:`map_interfaces.wire.TOPICS`), under the fully qualified topic name.
+    ``live`` (a :class:`scenarios.ros.live.LiveView`) gets every message as it is written, the
+    same bytes and stamp; :meth:`close` closes it too.
     """
 
-    def __init__(self, qualify: Any) -> None:
+    def __init__(self, qualify: Any, live: MessageSink | None = None) -> None:
         self._qualify = qualify
+        self._live = live
         self._recorder: McapRecorder | None = None
         self._channels: dict[str, int] = {}
         self._pending: list[tuple[str, int, bytes]] = []
+        self._off = False
 
     def start(self, path: str | Path | None) -> None:
         """Open ``path`` and write what was kept first; None: recording is off, forget it."""
         pending, self._pending = self._pending, []
         if path is None:
+            self._off = True  # keep nothing from now on (the live view still gets every message)
             return
         self._recorder = McapRecorder(path)
         for topic, ns, data in pending:
-            self.write(topic, ns, data)
+            self._record(topic, ns, data)
 
     def write(self, topic: str, ns: int, data: bytes) -> None:
+        if self._live is not None:
+            self._live.write(topic, ns, data)
+        self._record(topic, ns, data)
+
+    def _record(self, topic: str, ns: int, data: bytes) -> None:
         if self._recorder is None:
-            self._pending.append((topic, ns, data))
+            if not self._off:
+                self._pending.append((topic, ns, data))
             return
         cid = self._channels.get(topic)
         if cid is None:
@@ -189,6 +208,8 @@ class RunRecording:
     def close(self) -> None:
         if self._recorder is not None:
             self._recorder.close()
+        if self._live is not None:
+            self._live.close()
 
 
 def read_messages(path: str | Path) -> list[tuple[str, int, Any]]:

@@ -1,12 +1,11 @@
 """ROS 2 scenario runner: ``scenario_runner_node`` - the lockstep master and recorder.
 
-The only ``/clock`` publisher. Per step ``k`` it publishes ``/clock`` and ``scenario/step``, spins
-until it holds every answer of the step (:mod:`scenarios.ros.lockstep`), writes the row the
-in-process loop would write and records every message, as the CDR bytes that travelled, in
-``recording.mcap``. A wall-clock watchdog (``watchdog_timeout_s``) names a node that does not
-answer; with ``command_grace_s`` > 0 a silent controller does not stop the run (the runner
-publishes ``scenario/command_timeout`` and the pump decides). ``real_time_factor`` > 0 paces the
-steps. SIGINT or SIGTERM flushes the recording and marks the folder incomplete.
+The only ``/clock`` publisher. Per step ``k`` it publishes ``/clock`` and ``scenario/step``, spins until it
+holds every answer of the step (:mod:`scenarios.ros.lockstep`), writes the row the in-process loop would
+write and records every message, as the CDR bytes that travelled, in ``recording.mcap`` (``live``: also
+to a viewer, :mod:`scenarios.ros.live`). A wall-clock watchdog names a node that does not answer; with
+``command_grace_s`` > 0 a silent controller does not stop the run (the pump decides).
+``real_time_factor`` > 0 paces the steps. SIGINT or SIGTERM: recording flushed, folder marked incomplete.
 """
 
 from __future__ import annotations
@@ -31,6 +30,7 @@ from map_interfaces.node_runtime import missing_writers, run_node
 from map_interfaces.params import RUNNER_PARAMS, declare, declare_scenario
 from map_interfaces.scenario import Scenario
 from map_interfaces.stamps import period_ns
+from scenarios.ros.live import open_live
 from scenarios.ros.lockstep import (
     ANSWERS,
     RUNNER_SETTINGS,
@@ -42,6 +42,8 @@ from scenarios.ros.lockstep import (
     effective_scenario,
     final_state,
     open_result_writer,
+    pace,
+    spin_while,
 )
 from scenarios.ros.recording import RunRecording
 
@@ -71,7 +73,8 @@ class RunnerNode(Node):
         self.answers = Answers(self.scenario, self.h_ns, external=bool(self.external))
         self.infos: dict[str, Any] = {}
         self.info_levels: dict[str, int] = {}
-        self.recording = RunRecording(self.resolve_topic_name)
+        self.live = open_live(self.settings, self.scenario, self.resolve_topic_name, self.get_logger())
+        self.recording = RunRecording(self.resolve_topic_name, live=self.live)
         self.writer: Any = None
 
         pub = self.create_publisher
@@ -160,10 +163,7 @@ class RunnerNode(Node):
         wall0 = time.monotonic()
         for k in range(scenario.n_steps):
             ns, t_s = k * self.h_ns, k * h
-            if cfg.real_time_factor > 0.0:
-                target = wall0 + t_s / cfg.real_time_factor
-                while (left := target - time.monotonic()) > 0:
-                    executor.spin_once(timeout_sec=min(left, 0.1))
+            pace(executor, wall0, t_s, cfg.real_time_factor)
             self.answers.now_ns = ns
             self._ros_clock.set_ros_time_override(RosTime(nanoseconds=ns))  # type: ignore[attr-defined]
             reference = scenario.reference_at(t_s)
@@ -188,7 +188,9 @@ class RunnerNode(Node):
                 if now > deadline:
                     raise RunFailed(diagnose(k, h, cfg.watchdog_timeout_s, missing, lambda t:
                                              self.count_publishers(self.resolve_topic_name(t))))
-            self.writer.add(self.answers.record(ns, reference, timed_out))
+            record = self.answers.record(ns, reference, timed_out)
+            self.writer.add(record)
+            self.live.add(record)  # the live view's derived channels (a no-op when it is off)
             self.answers.done(ns)
             if k % 500 == 0:
                 self._check_node_errors()
@@ -235,9 +237,7 @@ class RunnerNode(Node):
         if self.writer is not None:
             self.writer.finalize(complete, reason, plots=self.settings.plots)
         if executor is not None and complete:
-            deadline = time.monotonic() + 3.0
-            while self.pub_info.get_subscription_count() > 0 and time.monotonic() < deadline:
-                executor.spin_once(timeout_sec=0.05)
+            spin_while(executor, lambda: self.pub_info.get_subscription_count() > 0, 3.0)
 
 
 def main(args: list[str] | None = None) -> int:
