@@ -1,4 +1,4 @@
-"""ROS 2 subcommands of ``map-testbed``: ``run``, ``topics``, ``echo``, ``demo``.
+"""ROS 2 subcommands of ``map-testbed``: ``run``, ``foxglove``, ``topics``, ``echo``, ``demo``.
 
 ``scenarios.cli`` calls :func:`add_subcommands`; every handler returns an exit code.
 """
@@ -40,18 +40,47 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.external_controller:
         external = {"external_controller": args.external_controller,
                     "external_command": shlex.split(args.external_command or "")}
+    live = _live_params(args)
     print(f"map-testbed run: {args.scenario} in 3 processes -> {args.out}", file=sys.stderr)
     result = run_scenario(args.scenario, args.out, controller=kind,
                           scenario_overrides=overrides or None, namespace=args.namespace,
                           real_time_factor=args.real_time_factor,
                           watchdog_timeout_s=args.watchdog_timeout_s, record=not args.no_record,
-                          timeout_s=args.timeout_s, **external)
+                          timeout_s=args.timeout_s, node_params=live, **external)
     if result.ok:
         print(f"map-testbed run: complete in {result.wall_s:.1f} s wall (ROS domain "
               f"{result.domain_id}) -> {result.out_dir}")
         return 0
     print(f"map-testbed run: FAILED: {result.message}", file=sys.stderr)
     return result.returncode if result.returncode not in (0, None) else 1
+
+
+def _live_params(args: argparse.Namespace) -> dict[str, dict[str, Any]] | None:
+    """The runner's live-view parameters from ``--live*`` (checked), and where to connect."""
+    if not args.live:
+        return None
+    from map_interfaces.errors import MapTestbedConfigError, check_number
+    from map_interfaces.names import RUNNER_NODE
+    from scenarios.ros.live_channels import LAYOUT_PATH
+
+    check_number("--live-port", args.live_port, lo=0, hi=65535)
+    check_number("--live-max-rate-hz", args.live_max_rate_hz, lo=0.0)
+    if not args.live_host.strip():
+        raise MapTestbedConfigError("--live-host: must be an address to bind, got ''")
+    where = (f"ws://{args.live_host}:{args.live_port}" if args.live_port else
+             f"ws://{args.live_host}:<port in {Path(args.out) / 'logs'}/{RUNNER_NODE}.log>")
+    print(f"map-testbed run: live view (view only) at {where}; Foxglove: Open connection > "
+          f"Foxglove WebSocket, layout {LAYOUT_PATH}", file=sys.stderr)
+    return {RUNNER_NODE: {"live": True, "live_host": args.live_host, "live_port": args.live_port,
+                          "live_max_rate_hz": float(args.live_max_rate_hz)}}
+
+
+def _cmd_foxglove(args: argparse.Namespace) -> int:
+    from scenarios.ros.live_channels import LAYOUT_PATH, write_view_file
+
+    print(write_view_file(args.run_dir, args.out))
+    print(f"open it in Foxglove or Lichtblick with the layout {LAYOUT_PATH}", file=sys.stderr)
+    return 0
 
 
 def _cmd_topics(args: argparse.Namespace) -> int:
@@ -131,7 +160,27 @@ def add_subcommands(subparsers: argparse._SubParsersAction) -> None:  # type: ig
                         "(default 10)")
     p.add_argument("--timeout-s", type=float, default=None, help="overall wall-time limit")
     p.add_argument("--no-record", action="store_true", help="do not write recording.mcap")
+    p.add_argument("--live", action="store_true",
+                   help="serve the bed live over the Foxglove WebSocket protocol (view only; "
+                        "open it in Foxglove or Lichtblick, docs/ros.md#live-view)")
+    p.add_argument("--live-host", default="127.0.0.1", metavar="HOST",
+                   help="address the live view binds to (default 127.0.0.1, this machine only)")
+    p.add_argument("--live-port", type=int, default=8765, metavar="N",
+                   help="TCP port of the live view (default 8765; 0 = any free port)")
+    p.add_argument("--live-max-rate-hz", type=float, default=100.0, metavar="HZ",
+                   help="most steps per wall second the live view shows; the recording keeps "
+                        "every step (default 100; 0 = every step)")
     p.set_defaults(func=_cmd_run)
+
+    p = subparsers.add_parser(
+        "foxglove", help="a finished run's recording plus the live view's channels, for Foxglove",
+        description="Write RUN_DIR/foxglove.mcap: the run's recording.mcap (copied byte for byte) "
+                    "plus the live view's derived channels rebuilt from timeseries.csv, so the "
+                    "shipped layout (scenarios/ros/foxglove_layout.json) shows it as it showed "
+                    "the live bed.")
+    p.add_argument("run_dir", help="result folder of a ROS run (with recording.mcap)")
+    p.add_argument("--out", default=None, help="output file (default RUN_DIR/foxglove.mcap)")
+    p.set_defaults(func=_cmd_foxglove)
 
     p = subparsers.add_parser("topics", help="list the ROS 2 topics of a running bed",
                               description="List topics seen in this ROS_DOMAIN_ID (like "
