@@ -56,6 +56,8 @@ from scenarios.ros.lockstep import ANSWERS
 PER_STEP_TOPICS = frozenset({n.CLOCK_TOPIC, n.STEP_TOPIC, n.COMMAND_TIMEOUT_TOPIC,
                              *(t for t, _ in ANSWERS)})
 DEFAULT_PORT = 8765
+#: Wall time given to the SDK to send the last messages before the server stops [s].
+FLUSH_S = 0.2
 #: Client subprotocol of the SDK's server (the Foxglove WebSocket protocol, v1).
 SUBPROTOCOL = "foxglove.sdk.v1"
 
@@ -179,6 +181,8 @@ class LiveView:
         if self._unsent is not None:
             self._send(self._unsent)
         self.closed = True
+        if any(ch.has_sinks() for ch in self.derived.values()):
+            time.sleep(FLUSH_S)  # the SDK's threads send what is queued; stop() drops it
         self.server.stop()
 
 

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import socket
-import time
 from collections.abc import Iterator
 from types import SimpleNamespace
 
@@ -45,6 +44,12 @@ def _map_bytes(k: int) -> bytes:
     return serialize_message(w.encode_map(MapSample(ns, ns, ROWS[k].map_mmhg)))
 
 
+def _wait_subscribed(client: LiveClient, v: LiveView) -> None:
+    """Until the server has the client's subscriptions (messages before that go nowhere)."""
+    client.wait_for(lambda: all(ch.has_sinks() for ch in (*v.raw.values(), *v.derived.values())),
+                    5.0, "subscriptions")
+
+
 def _step(v: LiveView, k: int) -> None:
     ns = k * 10**9
     v.write(n.CLOCK_TOPIC, ns, serialize_message(w.encode_clock(ns)))
@@ -62,7 +67,7 @@ def test_channels_carry_the_recorded_bytes_and_schemas(view: LiveView) -> None:
         assert ch["schema"] == message_definition("sensor_msgs/msg/FluidPressure")
         assert {qualify(c.topic) for c in DERIVED_CHANNELS} <= set(client.channels)
         assert {qualify(t) for t in w.TOPICS} <= set(client.channels)
-        time.sleep(0.3)  # the subscriptions reach the server
+        _wait_subscribed(client, view)
         for k in range(5):
             _step(view, k)
         client.wait_for(lambda: len(client.received("/live/metrics")) == 5, 5.0, "rows")
@@ -82,14 +87,14 @@ def test_decimation_keeps_events_and_the_last_row() -> None:
     client = LiveClient(v.url).start()
     try:
         client.wait_for(lambda: "/live/map" in client.channels, 5.0, "advertise")
-        time.sleep(0.3)
+        _wait_subscribed(client, v)
         for k in range(10):
             _step(v, k)
         alarm = w.encode_alarm(5 * 10**9, AlarmEvent("map_low", "high", 5.0, "test", "low"))
         v.write(n.ALARMS_TOPIC, 5 * 10**9, serialize_message(alarm))
         assert v.shown_steps == 1
         v.close()  # sends the last row, which was not shown
-        client.wait_for(lambda: len(client.received("/live/map")) == 2, 5.0, "last row")
+        client.wait_for(lambda: len(client.received("/live/metrics")) == 2, 5.0, "last row")
     finally:
         client.close()
     assert [t for t, _ in client.received("/map")] == [0]
