@@ -20,9 +20,12 @@ since the last shown step (decided when the step's ``/clock`` goes out); the per
 and rows of other steps are not sent (the recording and the CSV keep every one). Events
 (``controller/mode``, ``alarms``), infos and the operator's requests are always sent, and the
 last row is sent at the end. A paced run (``--real-time-factor``) slower than the limit shows
-every step. Sending is ``Channel.log`` into the SDK, whose own threads serve the clients from a
-bounded backlog per client (the oldest message is dropped when a client lags), so a slow viewer
-never slows the lockstep.
+every step. A shown step's messages are kept until its row and then sent in one burst, with the
+sim time (at most :data:`TIME_RATE_HZ` broadcasts per second): each burst wakes the SDK's sender
+once (~40 us), where one wake per message would cost that for every message. Sending is
+``Channel.log`` into the SDK, whose own threads serve the clients from a bounded backlog per
+client (the oldest message is dropped when a client lags), so a slow viewer never slows the
+lockstep.
 
 Safety: the server is **view only**. It advertises the ``time`` capability only (no
 ``clientPublish``, ``parameters``, ``services``, ``connectionGraph``, ``assets``) and registers no
@@ -56,6 +59,8 @@ from scenarios.ros.lockstep import ANSWERS
 PER_STEP_TOPICS = frozenset({n.CLOCK_TOPIC, n.STEP_TOPIC, n.COMMAND_TIMEOUT_TOPIC,
                              *(t for t, _ in ANSWERS)})
 DEFAULT_PORT = 8765
+#: Most sim-time broadcasts per wall second (each costs ~0.1 ms in the SDK; a clock needs few) [1/s].
+TIME_RATE_HZ = 10.0
 #: Wall time given to the SDK to send the last messages before the server stops [s].
 FLUSH_S = 0.2
 #: Client subprotocol of the SDK's server (the Foxglove WebSocket protocol, v1).
@@ -130,8 +135,10 @@ class LiveView:
         self.metrics = running_metrics(scenario)
         self.shown_steps = 0
         self._open = True  # messages before the first step (infos) are sent
-        self._last_shown = -float("inf")
+        self._last_shown = self._last_time = -float("inf")
         self._unsent: StepRecord | None = None
+        self._batch: list[tuple[str, int, bytes]] = []
+        self._last_row: StepRecord | None = None
         self.closed = False
 
     @property
@@ -140,46 +147,57 @@ class LiveView:
         return f"ws://{host}:{self.port}"
 
     def write(self, topic: str, ns: int, data: bytes) -> None:
-        """One message as recorded (raw CDR, stamp [ns]); per-step topics only on shown steps."""
-        if topic in PER_STEP_TOPICS:
-            if topic == n.CLOCK_TOPIC:
-                self._gate(ns)
-            if not self._open:
-                return
+        """One message as recorded (raw CDR, stamp [ns]): events and infos at once, the per-step
+        topics of a shown step with its row (one burst per step wakes the SDK's sender once)."""
+        if topic not in PER_STEP_TOPICS:
+            self._log(topic, ns, data)
+            return
+        if topic == n.CLOCK_TOPIC:
+            now = time.monotonic()
+            self._open = now - self._last_shown >= self.min_interval_s
+            if self._open:
+                self._last_shown = now
+                self.shown_steps += 1
+        if self._open:
+            self._batch.append((topic, ns, data))
+
+    def _log(self, topic: str, ns: int, data: bytes) -> None:
         channel = self.raw.get(topic)
         if channel is not None and not self.closed:
             channel.log(data, log_time=ns)
 
-    def _gate(self, ns: int) -> None:
-        now = time.monotonic()
-        self._open = now - self._last_shown >= self.min_interval_s
-        if self._open:
-            self._last_shown = now
-            self.shown_steps += 1
-            self.server.broadcast_time(ns)
-
     def add(self, rec: StepRecord) -> None:
         """One row: the metrics so far always, the derived messages on shown steps."""
         self.metrics.add(rec)
+        self._last_row = rec
         if self._open:
             self._send(rec)
         else:
             self._unsent = rec
 
-    def _send(self, rec: StepRecord) -> None:
+    def _send(self, rec: StepRecord | None) -> None:
+        """The step's messages kept so far, its derived messages and (10 Hz) the sim time."""
         self._unsent = None
-        if self.closed:
+        batch, self._batch = self._batch, []
+        for topic, ns, data in batch:
+            self._log(topic, ns, data)
+        if rec is None or self.closed:
             return
         ns = row_stamp_ns(rec, self.scenario)
         for ch, data in row_messages(rec, self.metrics.snapshot()):
             self.derived[ch.topic].log(data, log_time=ns)
+        now = time.monotonic()
+        if now - self._last_time >= 1.0 / TIME_RATE_HZ:
+            self._last_time = now
+            self.server.broadcast_time(ns)
 
     def close(self) -> None:
         """Send the last row if it was not shown, then stop the server."""
         if self.closed:
             return
-        if self._unsent is not None:
-            self._send(self._unsent)
+        self._send(self._unsent)  # the last row if it was not shown, messages kept without a row
+        if self._last_row is not None:  # the viewer's clock ends on the last row
+            self.server.broadcast_time(row_stamp_ns(self._last_row, self.scenario))
         self.closed = True
         if any(ch.has_sinks() for ch in self.derived.values()):
             time.sleep(FLUSH_S)  # the SDK's threads send what is queued; stop() drops it

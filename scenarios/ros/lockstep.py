@@ -204,7 +204,7 @@ def open_result_writer(settings: RunnerSettings, scenario: Scenario, kind: str,
     return ResultWriter(out, scenario, kind, path_kind="ros2-three-process", extra={
         "ros": {"namespace": namespace,
                 "recording": "recording.mcap" if settings.record else None,
-                "real_time_factor": settings.real_time_factor}})
+                "real_time_factor": settings.real_time_factor, "live": settings.live}})
 
 
 def pace(executor: Any, wall0: float, t_s: float, real_time_factor: float) -> None:

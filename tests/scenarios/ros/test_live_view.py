@@ -78,8 +78,10 @@ def test_channels_carry_the_recorded_bytes_and_schemas(view: LiveView) -> None:
             ROWS[3].map_mmhg
         rows = [json.loads(d) for _, d in client.received("/live/map")]
         assert [r["map_mmhg"] for r in rows] == [ROWS[k].map_mmhg for k in range(5)]
-        client.wait_for(lambda: len(client.times) >= 5, 5.0, "time")
-        assert client.times[:5] == [k * 10**9 for k in range(5)]
+        client.wait_for(lambda: bool(client.times), 5.0, "time")
+        assert client.times[0] == 0  # the sim time, at most TIME_RATE_HZ broadcasts a second
+        view.close()
+        client.wait_for(lambda: client.times[-1] == 4 * 10**9, 5.0, "the last row's time")
 
 
 def test_decimation_keeps_events_and_the_last_row() -> None:
