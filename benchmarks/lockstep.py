@@ -9,8 +9,8 @@ The three-process figure is the runner's stepping loop (first step published to 
 written), printed separately from the total including process start-up and discovery. The
 target is >= 300x real time across processes (one hour in under 12 s).
 
-``--live``: each repeat runs the hour twice, without and with the live view (``live``, a free
-port, the default ``live_max_rate_hz``) while a Foxglove-protocol client
+``--live``: each repeat runs the hour twice, without and with the live view (in alternating
+order; ``live``, a free port, the default ``live_max_rate_hz``) while a Foxglove-protocol client
 (:mod:`scenarios.ros.live_client`) is subscribed to every channel; it prints the median stepping
 loop of each and their ratio (target <= 1.1: the view must not slow the lockstep by more than 10 %).
 """
@@ -65,16 +65,20 @@ def compare_live(args: argparse.Namespace, kind: str, sim_s: float) -> int:
     received: list[int] = []
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(args.repeat):
-            result = run_scenario(args.scenario, Path(tmp) / f"off{i}", controller=kind,
-                                  plots=False, record=not args.no_record,
-                                  scenario_overrides=HOUR, timeout_s=600)
-            if not result.ok:
-                print(f"three-process run FAILED: {result.message}", file=sys.stderr)
-                return 1
-            off.append(_loop_s(result.logs[RUNNER_NODE], result.wall_s))
-            loop, n = _live_run(args.scenario, Path(tmp) / f"on{i}", kind, not args.no_record)
-            on.append(loop)
-            received.append(n)
+            for live in (False, True) if i % 2 == 0 else (True, False):  # alternate the order
+                if live:
+                    loop, n = _live_run(args.scenario, Path(tmp) / f"on{i}", kind,
+                                        not args.no_record)
+                    on.append(loop)
+                    received.append(n)
+                    continue
+                result = run_scenario(args.scenario, Path(tmp) / f"off{i}", controller=kind,
+                                      plots=False, record=not args.no_record,
+                                      scenario_overrides=HOUR, timeout_s=600)
+                if not result.ok:
+                    print(f"three-process run FAILED: {result.message}", file=sys.stderr)
+                    return 1
+                off.append(_loop_s(result.logs[RUNNER_NODE], result.wall_s))
             print(f"  repeat {i + 1}: without {off[-1]:6.2f} s, with live view {on[-1]:6.2f} s "
                   f"({n} messages to the client)", flush=True)
     m_off, m_on = statistics.median(off), statistics.median(on)
