@@ -47,6 +47,8 @@ from scenarios.studies.envelope import DesignEnvelope, design_envelope, exposure
 
 RECORD_SCHEMA = 1
 DEFAULT_SCENARIOS = ("paper_tracking", "paper_disturbance_noise", "paper_delay_underestimate")
+#: The laws a study compares unless told otherwise: the paper's LPV and the two baselines.
+DEFAULT_CONTROLLERS = ("lpv", "pi", "smith-pi")
 
 @dataclass(frozen=True)
 class MetricSpec:
@@ -84,7 +86,7 @@ class CohortSpec:
 
     scenarios: tuple[str, ...] = DEFAULT_SCENARIOS
     n_patients: int = 10
-    controllers: tuple[str, ...] = ("lpv", "pi")
+    controllers: tuple[str, ...] = DEFAULT_CONTROLLERS
     seed: int = 0
     duration_s: float | None = None
     law_params: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)

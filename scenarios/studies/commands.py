@@ -16,8 +16,7 @@ from pathlib import Path
 from lpv_controller_node.gain_grid import load_gain_grid
 from lpv_controller_node.registry import available, canonical
 from scenarios.engine.law_options import add_law_arguments, law_params
-from scenarios.studies.cohort import DEFAULT_SCENARIOS, CohortSpec, run_cohort
-from scenarios.studies.reproduction import DEFAULT_CONTROLLERS
+from scenarios.studies.cohort import DEFAULT_CONTROLLERS, DEFAULT_SCENARIOS, CohortSpec, run_cohort
 
 
 def _int_at_least(minimum: int, what: str) -> Callable[[str], int]:
@@ -138,9 +137,10 @@ def add_subcommands(subparsers: argparse._SubParsersAction) -> None:  # type: ig
                    help="scenario file or shipped name; repeat or comma-separate "
                         f"(default: {','.join(DEFAULT_SCENARIOS)})")
     p.add_argument("--patients", type=_positive_int, required=True, help="cohort size N (>= 1)")
-    p.add_argument("--controllers", default="lpv,pi",
+    p.add_argument("--controllers", default=",".join(DEFAULT_CONTROLLERS),
                    help=f"comma list of laws: {','.join(available())} or "
-                        "package.module:Class / file.py:Class (default: lpv,pi)")
+                        "package.module:Class / file.py:Class "
+                        f"(default: {','.join(DEFAULT_CONTROLLERS)})")
     add_law_arguments(p)
     p.add_argument("--seed", type=_non_negative_int, default=0, help="cohort seed (default: 0)")
     p.add_argument("--out", required=True, help="output folder (resumable)")

@@ -32,6 +32,7 @@ from scenarios.engine.closed_loop import simulate
 from scenarios.engine.plots import Series, plot_comparison, plot_disturbance
 from scenarios.studies.cohort import (
     COMPARED_METRICS,
+    DEFAULT_CONTROLLERS,
     DEFAULT_SCENARIOS,
     CohortSpec,
     run_cohort,
@@ -41,7 +42,6 @@ from scenarios.studies.cohort import (
 from scenarios.studies.envelope import design_value
 
 #: The controllers of the reproduction: the paper's two and the further baselines.
-DEFAULT_CONTROLLERS = ("lpv", "pi", "smith-pi")
 #: **defaults** of this project for claims the paper states without a number.
 ZERO_SSE_TOLERANCE_MMHG = 0.5
 NARROW_OVERSHOOT_PCT = 10.0

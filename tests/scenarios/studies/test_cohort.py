@@ -17,6 +17,7 @@ from map_interfaces.scenario import load_scenario
 from map_patient_node.coefficients import draw_cohort
 from map_patient_node.step import build_patient, patient_coefficients
 from scenarios.studies.cohort import (
+    DEFAULT_CONTROLLERS,
     CohortSpec,
     MetricSpec,
     oscillation_crossings,
@@ -33,7 +34,8 @@ SHORT = 240.0  # [s] run length in these tests: enough for a reference step at 1
 
 def _spec(n: int, **kw: object) -> CohortSpec:
     args: dict[str, object] = {"scenarios": ("paper_tracking", "paper_delay_underestimate"),
-                               "n_patients": n, "seed": 7, "duration_s": SHORT}
+                               "n_patients": n, "seed": 7, "duration_s": SHORT,
+                               "controllers": ("lpv", "pi")}
     args.update(kw)
     return CohortSpec(**args)  # type: ignore[arg-type]
 
@@ -166,7 +168,8 @@ def test_resume_executes_only_unfinished_tasks(tmp_path: Path, test_grid: GainGr
 
 
 def test_two_dask_workers_give_identical_tables(tmp_path: Path, test_grid: GainGrid) -> None:
-    spec = CohortSpec(n_patients=3, seed=3, duration_s=SHORT)  # the three paper scenarios
+    spec = CohortSpec(n_patients=3, seed=3, duration_s=SHORT,  # the three paper scenarios
+                      controllers=("lpv", "pi"))
     one = run_cohort(spec, tmp_path / "w1", gain_grid=test_grid, workers=1, progress=False)
     two = run_cohort(spec, tmp_path / "w2", gain_grid=test_grid, workers=2, progress=False)
     assert one.complete and two.complete and one.n_executed == two.n_executed == 18
@@ -237,14 +240,18 @@ def test_cli_cohort_writes_tables_plots_and_summary(tmp_path: Path, test_grid_pa
                  "cohort_paper_tracking.png", "cohort_paper_disturbance_noise.png", "cohort_rates.png"):
         assert (out / name).stat().st_size > 0, name
     df = pd.read_csv(out / "per_patient.csv")
-    assert len(df) == 8 and {"outside_design_box", "exceeds_rate_bounds", "iae_mmhg_s"} <= set(df)
+    # the default laws: the paper's LPV and both baselines, 2 scenarios x 2 patients each
+    assert set(df["controller"]) == set(DEFAULT_CONTROLLERS) and len(df) == 12
+    assert {"outside_design_box", "exceeds_rate_bounds", "iae_mmhg_s"} <= set(df)
     summary = json.loads((out / "cohort_summary.json").read_text())
     assert "Wilson" in summary["interval"]
     iae = [p for p in summary["paired"] if p["metric"] == "iae_mmhg_s"]
-    assert len(iae) == 2
+    assert sorted((p["scenario"], p["controller"], p["baseline"]) for p in iae) == [
+        (s, c, "pi") for s in ("paper_disturbance_noise", "paper_tracking")
+        for c in ("lpv", "smith-pi")]
     for p in iae:  # the summary agrees with the table
         sub = df[df["scenario"] == p["scenario"]].set_index(["controller", "patient"])["iae_mmhg_s"]
-        wins = sum(sub["lpv"][i] < sub["pi"][i] for i in (0, 1))
+        wins = sum(sub[p["controller"]][i] < sub["pi"][i] for i in (0, 1))
         assert p["wins"] == wins and (p["ci_low"], p["ci_high"]) == pytest.approx(
             wilson_interval(wins, 2))
     exposure = {(e["scenario"], e["controller"]): e for e in summary["exposure"]}
