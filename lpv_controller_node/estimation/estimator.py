@@ -14,7 +14,9 @@ constant memory: every array is allocated once.
 
 from __future__ import annotations
 
+import hashlib
 import math
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -23,7 +25,8 @@ from map_interfaces.estimation import EstimatorConfig
 from map_interfaces.scenario import Scenario
 from map_interfaces.values import ESTIMATE_REJECTIONS, SchedulingEstimate
 
-__all__ = ["EstimatorConfig", "SchedulingEstimator", "build_estimator", "estimator_config"]
+__all__ = ["EstimatorConfig", "SchedulingEstimator", "build_estimator", "estimator_config",
+           "source_fingerprint"]
 
 SECONDS_PER_HOUR = 3600.0
 
@@ -33,6 +36,17 @@ def estimator_config(scenario: Scenario) -> EstimatorConfig:
     return EstimatorConfig.from_overrides(scenario.control_period_s,
                                           scenario.patient.baseline_map_mmhg,
                                           scenario.scheduling.estimator)
+
+
+def source_fingerprint() -> str:
+    """SHA-256 of the estimator's source (settings, wrapper, kernel): a cached study result
+    computed with other code is not reused (scenarios.studies.cohort.task_hash)."""
+    import map_interfaces.estimation as settings
+
+    h = hashlib.sha256()
+    for path in (Path(settings.__file__), Path(__file__), Path(__file__).with_name("kernel.py")):
+        h.update(path.read_bytes())
+    return h.hexdigest()
 
 
 def build_estimator(scenario: Scenario) -> SchedulingEstimator | None:

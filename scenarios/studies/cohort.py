@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from lpv_controller_node.estimation.estimator import source_fingerprint
 from lpv_controller_node.gain_grid import GainGrid, load_gain_grid
 from lpv_controller_node.registry import fingerprint, resolve, slug
 from lpv_controller_node.step import gain_grid_path
@@ -140,6 +141,8 @@ def task_hash(scenario: Scenario, controller: str, grid_sha: str | None) -> str:
     doc = {"schema": RECORD_SCHEMA, "scenario": scenario.model_dump(mode="json"),
            "controller": controller, "gain_grid": grid_sha if controller == "lpv" else None,
            "law_source": fingerprint(controller)}
+    if scenario.scheduling.source == "estimator":
+        doc["estimator_source"] = source_fingerprint()
     return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
 
 
@@ -198,6 +201,7 @@ def run_values(series: Mapping[str, np.ndarray], scenario: Scenario) -> dict[str
         max_abs_dtau_dt_s_per_s=_max_abs_rate(tau, t),
         scheduling_clamped_samples=float(np.sum(series["scheduling_clamped"])),
     )
+    out["scheduled_on_estimator"] = float(scenario.scheduling.source == "estimator")
     if scenario.scheduling.source == "estimator":  # the estimates' accuracy, prefixed est_
         out.update({f"est_{k}": float(v) if isinstance(v, int | float) else math.nan
                     for k, v in estimation_metrics(dict(series)).to_dict().items()})

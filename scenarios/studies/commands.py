@@ -1,9 +1,10 @@
-"""The studies' commands: ``cohort``, ``reproduce``, ``faults``, ``synthesis-report`` (plugin of
-``map-testbed``: ``add_subcommands(subparsers)``).
+"""The studies' commands: ``cohort``, ``reproduce``, ``faults``, ``synthesis-report``,
+``estimation`` (plugin of ``map-testbed``: ``add_subcommands(subparsers)``).
 
 ``cohort``: N Table-I patients x scenarios x controllers on Dask (LocalCluster or ``--scheduler``),
 resumable, writing per-patient tables (CSV, Parquet), distribution plots and a summary (MD, JSON).
 ``reproduce``: regenerate ``docs/reproduction.md`` and its figures (``scenarios.studies.reproduction``).
+``estimation``: regenerate ``docs/estimation.md`` (``scenarios.studies.estimation``).
 """
 
 from __future__ import annotations
@@ -125,6 +126,30 @@ def cmd_synthesis_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_estimation(args: argparse.Namespace) -> int:
+    from scenarios.studies.estimation import EstimationStudySpec, default_controllers, run_study
+    from scenarios.studies.estimation_report import write_report
+
+    controllers = tuple(canonical(c) for c in split_list([args.controllers])) or \
+        default_controllers()
+    seeds = tuple(int(s) for s in split_list([args.seeds]))
+    spec = EstimationStudySpec(n_patients=args.patients, seeds=seeds, controllers=controllers,
+                               jump_patients=args.jump_patients,
+                               ablation_patients=args.ablation_patients,
+                               duration_s=args.duration_s)
+    command = (f"map-testbed estimation --out {args.out} --patients {args.patients} --seeds "
+               f"{','.join(map(str, seeds))} --controllers {','.join(controllers)} "
+               f"--jump-patients {args.jump_patients} --ablation-patients "
+               f"{args.ablation_patients} --workers {args.workers}"
+               + (f" --duration-s {args.duration_s:g}" if args.duration_s else ""))
+    result = run_study(spec, args.cohort_dir, workers=args.workers, scheduler=args.scheduler,
+                       progress=not args.quiet, cost_repeats=args.cost_repeats)
+    page = write_report(result, args.out, command)
+    print(f"estimation: {sum(len(t) for t in result.cohorts.values())} cohort runs, "
+          f"{', '.join(f'{k} {v:.0f} s' for k, v in result.wall_s.items())} -> {page}")
+    return 0
+
+
 def add_subcommands(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     """Register ``cohort`` and ``reproduce`` on the ``map-testbed`` parser."""
     p = subparsers.add_parser(
@@ -198,3 +223,31 @@ def add_subcommands(subparsers: argparse._SubParsersAction) -> None:  # type: ig
                    help="whole-box (polytopic) grid reported next to the default grid")
     r.add_argument("--patients", type=int, default=50, help="cohort size of the rate table")
     r.set_defaults(func=cmd_synthesis_report)
+
+    e = subparsers.add_parser(
+        "estimation", help="regenerate docs/estimation.md: the scheduling estimator's accuracy "
+                           "and closed-loop cost",
+        description="For each seed, run the paper's three scenarios with every controller "
+                    "scheduled on the oracle and on the estimator over a seeded cohort (Dask, "
+                    "resumable), a delay-jump cohort and a law-agnostic ablation on the tuning "
+                    "seed 3000; write OUT/estimation.md and OUT/figures/estimation_*.png.")
+    e.add_argument("--out", default="docs", help="output folder (default: docs)")
+    e.add_argument("--patients", type=_positive_int, default=200, help="cohort size (default: 200)")
+    e.add_argument("--seeds", default="3001,3002",
+                   help="comma list of cohort seeds (default: 3001,3002, never tuned on)")
+    e.add_argument("--controllers", default="",
+                   help="comma list of laws (default: lpv,pi,smith-pi and lpv-2dof if registered)")
+    e.add_argument("--jump-patients", type=_non_negative_int, default=30,
+                   help="patients of the delay-jump cohort, 0 to skip (default: 30)")
+    e.add_argument("--ablation-patients", type=_non_negative_int, default=30,
+                   help="patients of the law-agnostic ablation on seed 3000, 0 to skip "
+                        "(default: 30)")
+    e.add_argument("--cohort-dir", default="results/estimation_cohort",
+                   help="where the per-run files are kept (resumable; default: %(default)s)")
+    e.add_argument("--workers", type=_positive_int, default=2, help="Dask workers (default: 2)")
+    e.add_argument("--scheduler", metavar="ADDRESS", help="use an existing Dask scheduler instead")
+    e.add_argument("--cost-repeats", type=_non_negative_int, default=5,
+                   help="repeats of the per-step cost measurement, 0 to skip (default: 5)")
+    e.add_argument("--duration-s", type=_positive_float, help="shorten every run [s] (tests only)")
+    e.add_argument("--quiet", action="store_true", help="no progress bar")
+    e.set_defaults(func=cmd_estimation)

@@ -4,6 +4,7 @@ can neither publish nor call anything, and a bad address names its parameter."""
 
 from __future__ import annotations
 
+import functools
 import json
 import socket
 from collections.abc import Iterator
@@ -39,6 +40,7 @@ def view() -> Iterator[LiveView]:
     v.close()
 
 
+@functools.cache  # serialize_message leaves CDR padding bytes uninitialised: serialise once
 def _map_bytes(k: int) -> bytes:
     ns = k * 10**9
     return serialize_message(w.encode_map(MapSample(ns, ns, ROWS[k].map_mmhg)))
