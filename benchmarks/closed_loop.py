@@ -1,10 +1,13 @@
-"""Wall time of a one-hour scenario in-process (issue 2 target: < 0.5 s, > 7000x real time).
+"""Wall time of a one-hour scenario in-process (issue 2 target: < 0.5 s, > 7000x real time), and
+what the scheduling estimator adds per step (issue 12 target: at most +50 %).
 
-Usage: python benchmarks/closed_loop.py [--repeats N]
+Usage: python benchmarks/closed_loop.py [--repeats N] [--no-estimator]
 
 Prints the median over N repeats for the PI and LPV laws on paper_tracking (3600 steps of 1 s),
 and the ratio to real time. The LPV run uses the shipped gain grid when it exists, otherwise a
-test-only PI-equivalent grid (said in the output).
+test-only PI-equivalent grid (said in the output). Then, for each law, the median time per step
+scheduled on the oracle and on the estimator (the two runs alternate within each repeat, so a
+change of the machine's load hits both alike) and their ratio.
 """
 
 from __future__ import annotations
@@ -33,6 +36,8 @@ def _grid() -> tuple[GainGrid, str]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--no-estimator", action="store_true",
+                        help="skip the per-step cost of the scheduling estimator")
     args = parser.parse_args()
     scenario = load_scenario("paper_tracking")
     grid, grid_note = _grid()
@@ -51,6 +56,16 @@ def main() -> None:
               f"(min {min(times) * 1e3:.1f}, max {max(times) * 1e3:.1f}); "
               f"{scenario.duration_s / med:,.0f}x real time; "
               f"{med / scenario.n_steps * 1e6:.1f} us/step{note}")
+    if args.no_estimator:
+        return
+    from scenarios.studies.estimation import step_cost_us
+
+    cost = step_cost_us(("pi", "lpv"), args.repeats, scenario.name)
+    print(f"scheduling estimator, per step (median of {args.repeats} alternating repeats):")
+    for kind in ("pi", "lpv"):
+        print(f"{kind:>3}: oracle {cost[f'{kind} oracle']:6.1f} us/step, estimator "
+              f"{cost[f'{kind} estimator']:6.1f} us/step, ratio {cost[f'{kind} ratio']:.3f} "
+              f"({(cost[f'{kind} ratio'] - 1) * 100:+.0f} %)")
 
 
 if __name__ == "__main__":

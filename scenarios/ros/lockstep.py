@@ -209,6 +209,10 @@ def effective_scenario(runner: Scenario, infos: Mapping[str, Any], expected_kind
         data[key] = pdoc[key]
     for key in CONTROLLER_SECTIONS:
         data[key] = cdoc[key]
+    if data["scheduling"]["source"] != runner.scheduling.source:
+        raise RunFailed(f"{n.CONTROLLER_NODE} schedules on the {data['scheduling']['source']}, "
+                        f"the runner's scenario on the {runner.scheduling.source}: start all "
+                        "nodes with the same scenario")
     if estimator is not None:
         edoc = json.loads(estimator.scenario_json)
         if edoc["scheduling"] != data["scheduling"] or \
@@ -271,8 +275,10 @@ def diagnose(k: int, period_s: float, watchdog_s: float, missing: list[tuple[str
              publishers: Callable[[str], int]) -> str:
     """The watchdog's message: which node did not answer step ``k`` and whether it is gone."""
     waits = False
-    if controller_silent(missing):
-        # the pump's report follows the command: the controller is the one that is silent
+    measured = not any(t in (n.MAP_TOPIC, n.SCHEDULING_TOPIC, n.TRUTH_TOPIC) for t, _ in missing)
+    if measured and any(t in CONTROL_TOPICS for t, _ in missing):
+        # the pump's report follows the command: the controller (or the estimator it waits
+        # for) is the one that is silent
         waits = any(t == n.PUMP_STATUS_TOPIC for t, _ in missing)
         missing = [(t, o) for t, o in missing if t != n.PUMP_STATUS_TOPIC]
     order = (n.PATIENT_NODE, n.ESTIMATOR_NODE)  # the controller waits for both
