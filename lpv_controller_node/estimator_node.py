@@ -14,6 +14,7 @@ plus ``control_period_s`` and ``patient.baseline_map_mmhg`` (``map_interfaces.pa
 
 from __future__ import annotations
 
+import math
 import sys
 from typing import Any
 
@@ -45,6 +46,10 @@ class EstimatorNode(Node):
             "Exit when the runner reports the run finished [bool]."))
         self.add_on_set_parameters_callback(reject_changes)
         self.estimator = SchedulingEstimator(estimator_config(self.scenario))
+        # load (or, once per machine, compile) the kernel now, before the node says it is ready:
+        # the runner's watchdog would otherwise count the compilation against step 0
+        self.estimator.update(0.0, math.nan, None)
+        self.estimator.reset()
         self.h_s = self.scenario.control_period_s
         self.h_ns = period_ns(self.h_s)
         self.k: int | None = None  # next step to estimate; None until the first sample is seen
