@@ -238,6 +238,7 @@ class ExpectSpec(_Model):
     behaviour: Annotated[str, Field(min_length=1)]
     alarms: list[str] = []
     no_alarms: bool = False
+    absent_alarms: list[str] = []  # alarms that must not be raised (false alarms)
     detect_within_s: Positive | None = None
     fallback_within_s: Positive | None = None
     no_fallback: bool = False

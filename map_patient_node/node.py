@@ -11,7 +11,9 @@ for other publishers of ``infusion_rate`` in this namespace (docs/safety.md).
 
 from __future__ import annotations
 
+import math
 import sys
+import time
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -37,6 +39,11 @@ from map_interfaces.stamps import period_ns, s_to_stamp, stamp_to_s
 from map_interfaces.values import AlarmPriority
 from map_patient_node.pump import Pump, PumpPolicy, commander_label
 from map_patient_node.step import build_faults, build_patient, deliver, observe
+
+#: Wall time an endpoint of the command topic may stay nameless on the graph before the graph
+#: check judges it (DDS delivers a participant's node names after its endpoints; a restarted
+#: controller is nameless for a moment). Its commands are judged by the token check meanwhile.
+NAMING_GRACE_S = 2.0
 
 
 class PatientNode(Node):
@@ -70,6 +77,9 @@ class PatientNode(Node):
         self.unverified: list[JointState] = []
         self.n_stale = 0
         self.n_intruder_msgs = 0
+        # command-topic endpoints whose node name discovery has not delivered yet (GID -> wall
+        # time first seen): a restarted controller's publisher shows up nameless for a moment
+        self.nameless_since: dict[str, float] = {}
         self.finished: str | None = None
         self.error: str | None = None
         self._ready = False
@@ -228,8 +238,13 @@ class PatientNode(Node):
     def _check_commanders(self, t_s: float) -> None:
         """Graph check: every publisher of the command topic must be our controller."""
         infos = self.get_publishers_info_by_topic(self.resolve_topic_name(n.INFUSION_TOPIC))
+        now = time.monotonic()
+        nameless = {bytes(i.endpoint_gid).hex() for i in infos if "UNKNOWN" in i.node_name}
+        self.nameless_since = {g: self.nameless_since.get(g, now) for g in nameless}
         others = [i for i in infos if (i.node_name, i.node_namespace)
-                  != (self.commander, self.get_namespace())]
+                  != (self.commander, self.get_namespace())
+                  and now - self.nameless_since.get(bytes(i.endpoint_gid).hex(), -math.inf)
+                  >= NAMING_GRACE_S]
         for info in others:
             gid = bytes(info.endpoint_gid).hex()
             who = commander_label(info.node_namespace, info.node_name, gid)

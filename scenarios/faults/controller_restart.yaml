@@ -25,6 +25,7 @@ expect:
     equals the delivered rate (controller_resync), so the infusion has no jump, and the loop
     tracks the target again.
   alarms: [pump_watchdog, controller_resync]
+  absent_alarms: [intruder_publisher]  # the restarted controller is no intruder
   detect_within_s: 30
   max_resync_jump_ml_per_h: 2
   map_true_min_mmhg: 65

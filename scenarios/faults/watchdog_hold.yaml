@@ -24,6 +24,7 @@ expect:
     high-priority pump_watchdog alarm and, under 'hold', keeps delivering that same rate until
     the restarted controller re-synchronises from it (controller_resync, no jump).
   alarms: [pump_watchdog, controller_resync]
+  absent_alarms: [intruder_publisher]  # the restarted controller is no intruder
   detect_within_s: 30
   delivered_holds_last_command: true
   max_resync_jump_ml_per_h: 2

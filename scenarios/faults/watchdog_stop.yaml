@@ -25,6 +25,7 @@ expect:
     controller commands again; the controller re-synchronises from the rate the pump reports
     (0 ml/h, controller_resync, no jump) and brings the MAP back.
   alarms: [pump_watchdog, controller_resync]
+  absent_alarms: [intruder_publisher]  # the restarted controller is no intruder
   detect_within_s: 30
   delivered_after_detect_ml_per_h: 0
   max_resync_jump_ml_per_h: 2

@@ -102,6 +102,8 @@ def evaluate(scenario: Scenario, controller: str, records: Sequence[StepRecord],
     ]
     for kind in exp.alarms:
         checks.append(Check(f"alarm:{kind}", kind in raised, f"raised: {raised or 'none'}"))
+    for kind in exp.absent_alarms:
+        checks.append(Check(f"no_alarm:{kind}", kind not in raised, f"raised: {raised or 'none'}"))
     if exp.no_alarms:
         checks.append(Check("no_alarms", not raised, f"raised: {raised or 'none'}"))
     if exp.detect_within_s is not None:

@@ -40,6 +40,17 @@ def test_criteria_fail_when_the_fault_is_not_injected() -> None:
                                                                 "fallback_within_s"}
 
 
+def test_an_absent_alarm_that_is_raised_fails() -> None:
+    """``absent_alarms`` catches a false alarm: spike raises ``spike``, so forbidding it fails."""
+    scenario = load_scenario("spike")
+    records = simulate(scenario, "pi").records
+    assert evaluate(scenario, "pi", records).passed
+    strict = scenario.with_overrides(expect=scenario.expect.model_copy(
+        update={"absent_alarms": ["spike"]}))
+    failed = {c.name for c in evaluate(strict, "pi", records).checks if not c.passed}
+    assert failed == {"no_alarm:spike"}
+
+
 def test_integration_check_detects_an_integrated_rejection() -> None:
     scenario = load_scenario("nan_burst")
     rec = simulate(scenario, "pi").records
