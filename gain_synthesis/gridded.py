@@ -148,7 +148,7 @@ def _lmi19_at_points(setup: Theorem2Setup, coefs: dict[str, dict[str, Any]], Q: 
         yield P, S, blocks
 
 
-class GriddedProblem(Theorem2Problem[VariableValues]):
+class GriddedProblem(Theorem2Problem[VariableValues, Theorem2Setup]):
     """LMI (19) at every design point and rate vertex of ``setup``.
 
     Parameters

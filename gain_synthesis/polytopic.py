@@ -144,7 +144,7 @@ class PolyValues:
         return _P_at(self.P, sig)
 
 
-class PolytopicProblem(Theorem2Problem[PolyValues]):
+class PolytopicProblem(Theorem2Problem[PolyValues, Theorem2Setup]):
     """LMI (19) at the (theta vertex, rate vertex) pairs; DPP in (lambda2, lambda3).
 
     ``fixed_gain`` (scaled, 1 x 3): analysis of a given constant gain, Y := K U (Theorem 1 with

@@ -5,7 +5,9 @@ LMI family is a subclass that only declares its decision variables, builds its c
 says how to read the variable values back:
 
 * :class:`gain_synthesis.gridded.GriddedProblem`: (19) at the nodes of a design grid;
-* :class:`gain_synthesis.polytopic.PolytopicProblem`: (19) at the vertices of the theta polytope.
+* :class:`gain_synthesis.polytopic.PolytopicProblem`: (19) at the vertices of the theta polytope;
+* :class:`gain_synthesis.band_design.BandProblem`: the ``lpv-2dof`` sampled-loop form of (19) at
+  the vertices of one delay band (it adds the integrator-channel scaling Parameters).
 
 The base owns what every form shares:
 
@@ -26,12 +28,24 @@ import enum
 import math
 import time
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Generic, TypeVar
+from typing import Any, Generic, Protocol, TypeVar
 
 import cvxpy as cp
 
-if TYPE_CHECKING:
-    from gain_synthesis.gridded import Theorem2Setup
+from gain_synthesis.model import Scaling
+
+
+class ProblemSetup(Protocol):
+    """What the base reads from a form's setup: the scaling, the strict margin, the solver."""
+
+    @property
+    def scaling(self) -> Scaling: ...
+
+    @property
+    def margin(self) -> float: ...
+
+    @property
+    def solver(self) -> str: ...
 
 
 class SolveOutcome(enum.Enum):
@@ -56,6 +70,7 @@ def solve_outcome(status: str | None) -> SolveOutcome:
 
 
 Values = TypeVar("Values")
+Setup = TypeVar("Setup", bound=ProblemSetup)
 
 
 @dataclass(frozen=True)
@@ -76,13 +91,14 @@ class SolveResult(Generic[Values]):
     margin: float = math.nan
 
 
-class Theorem2Problem(abc.ABC, Generic[Values]):
+class Theorem2Problem(abc.ABC, Generic[Values, Setup]):
     """LMI (19) as a cvxpy problem, built and compiled once, re-solved for new (lambda2, lambda3).
 
     Parameters
     ----------
     setup:
-        The LMI family: scaling, delay data, margin and solver (:class:`Theorem2Setup`).
+        The LMI family: scaling, delay data, margin and solver (a :class:`ProblemSetup`, e.g.
+        :class:`gain_synthesis.gridded.Theorem2Setup`).
     fixed_gamma:
         If True, the max-margin feasibility problem at a fixed gamma^2 (a Parameter) instead of
         the min-gamma problem.
@@ -91,7 +107,7 @@ class Theorem2Problem(abc.ABC, Generic[Values]):
     :meth:`_declare_variables`, creates the Parameters and gamma^2, and calls :meth:`_constraints`.
     """
 
-    def __init__(self, setup: Theorem2Setup, fixed_gamma: bool = False) -> None:
+    def __init__(self, setup: Setup, fixed_gamma: bool = False) -> None:
         self.setup = setup
         self.fixed_gamma = fixed_gamma
         self.lam2 = cp.Parameter(name="lambda2_scaled", value=1.0)

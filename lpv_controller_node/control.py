@@ -25,24 +25,18 @@ from dataclasses import dataclass
 import numpy as np
 
 from lpv_controller_node.gain_grid import GainGrid
-from lpv_controller_node.law import ControllerConfig, LawInput, LawOutput, saturation
+from lpv_controller_node.law import (
+    ControllerConfig,
+    LawInput,
+    LawOutput,
+    conditional_integration,
+    saturation,
+)
 from map_interfaces.errors import ControllerConfigError, check_number
 
 
 def _check(name: str, value: float, lo: float | None = None, strict_lo: bool = False) -> None:
     check_number(name, value, lo=lo, lo_open=strict_lo, error=ControllerConfigError)
-
-
-def _integrate(x_e: float, error: float, h: float, saturation: int, direction: float,
-               anti_windup: bool) -> float:
-    """Integrator update ``x_e += h e`` unless it would push a saturated output further.
-
-    ``saturation`` is +1 at the upper limit, -1 at the lower, 0 inside; ``direction`` is the sign
-    of d(request)/d(x_e).
-    """
-    if anti_windup and saturation != 0 and saturation * direction * error > 0:
-        return x_e
-    return x_e + h * error
 
 
 class _IntegratingLaw:
@@ -66,7 +60,7 @@ class _IntegratingLaw:
         delivered = cfg.limits.apply(requested, self.u_ml_per_h, h)
         sat = saturation(requested, delivered)
         x_e_used = self.x_e_mmhg_s
-        self.x_e_mmhg_s = _integrate(self.x_e_mmhg_s, error_mmhg, h, sat, direction,
+        self.x_e_mmhg_s = conditional_integration(self.x_e_mmhg_s, error_mmhg, h, sat, direction,
                                      cfg.anti_windup)
         self.u_ml_per_h = delivered
         return LawOutput(requested, u_a_ml_per_h=u_a, x_e_mmhg_s=x_e_used,

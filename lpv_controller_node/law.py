@@ -186,6 +186,18 @@ def saturation(requested: float, delivered: float) -> int:
     return 0
 
 
+def conditional_integration(x_e: float, error: float, h: float, saturation: int,
+                            direction: float, anti_windup: bool) -> float:
+    """Integrator update ``x_e += h e`` unless it would push a saturated output further.
+
+    ``saturation`` is +1 at the upper limit, -1 at the lower, 0 inside (:func:`saturation`);
+    ``direction`` is the sign of d(request)/d(x_e).
+    """
+    if anti_windup and saturation != 0 and saturation * direction * error > 0:
+        return x_e
+    return x_e + h * error
+
+
 class LawRunner:
     """Runs a :class:`ControlLaw`: builds its input, applies the pump limits, reports the output.
 
