@@ -1,4 +1,4 @@
-"""CLI: ``synthesize`` and ``analyze`` subcommands.
+"""CLI: ``synthesize``, ``synthesize-2dof`` and ``analyze`` subcommands.
 
 The project CLI (``map-testbed``) calls :func:`add_subcommands`; ``python -m gain_synthesis`` works
 stand-alone. The report ``map-testbed synthesis-report`` simulates closed loops, so it lives with
@@ -14,6 +14,7 @@ import sys
 from typing import Any
 
 from gain_synthesis.config import DEFAULT_CONFIG_PATH, load_config
+from lpv_controller_node.two_dof_design import DEFAULT_TWO_DOF_DESIGN_PATH
 from map_interfaces.errors import MapTestbedConfigError
 
 
@@ -50,6 +51,20 @@ def _synthesize(args: argparse.Namespace) -> int:
     return 0 if run.status is SynthesisStatus.CERTIFIED else 1
 
 
+def _synthesize_2dof(args: argparse.Namespace) -> int:
+    from gain_synthesis.two_dof_synthesis import run_two_dof_synthesis
+    from lpv_controller_node.two_dof_design import TwoDofDesign, save_two_dof_design
+
+    run = run_two_dof_synthesis(margins=not args.no_margins,
+                                log=None if args.no_progress else print)
+    design = TwoDofDesign.from_dict(run.document)  # validates what the law will read
+    save_two_dof_design(design, args.out)
+    print(f"wrote {args.out}: {len(design.bands)} bands, certified loop "
+          f"{design.certified_loop}, checks {'passed' if run.ok else 'FAILED'}, "
+          f"synthesis wall time {run.elapsed_s:.1f} s")
+    return 0 if run.ok else 1
+
+
 def _analyze(args: argparse.Namespace) -> int:
     from gain_synthesis.analyze_cmd import analyze_grid_file
 
@@ -74,6 +89,15 @@ def add_subcommands(subparsers: Any) -> None:
                         "design with one robust gain")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_synthesize)
+    t = subparsers.add_parser("synthesize-2dof",
+                              help="lpv-2dof: derived bounds, delay bands, certified band gains "
+                                   "-> design file")
+    t.add_argument("--out", default=str(DEFAULT_TWO_DOF_DESIGN_PATH),
+                   help="output design JSON (default: the shipped file)")
+    t.add_argument("--no-margins", action="store_true",
+                   help="skip the rho-margin bisections (the out-of-box K policy record)")
+    t.add_argument("--no-progress", action="store_true")
+    t.set_defaults(func=_synthesize_2dof)
     a = subparsers.add_parser("analyze", help="Theorem 1 certificate of a gain grid")
     a.add_argument("--gains", default=None, help="gain-grid file (default: the shipped grid)")
     a.add_argument("--config", default=None,

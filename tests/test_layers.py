@@ -20,6 +20,8 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("map_interfaces", "map_patient_node", "lpv_controller_node", "gain_synthesis",
             "scenarios")
 CONTRACT_ROS = {"map_interfaces.wire", "map_interfaces.node_runtime", "map_interfaces.params"}
+#: the controller's file formats gain_synthesis writes (the paper's gain grid, the lpv-2dof design)
+DESIGN_FILE_FORMATS = {"lpv_controller_node.gain_grid", "lpv_controller_node.two_dof_design"}
 FLOORS = ("contract", "contract-ros", "core", "node", "engine", "ros", "studies", "cli")
 
 
@@ -48,8 +50,8 @@ def violation(src: str, dst: str) -> str | None:
     if s_pkg in nodes and d_pkg in nodes and s_pkg != d_pkg:
         return "one node package imports the other"
     if s_pkg == "gain_synthesis" and d_pkg == "lpv_controller_node" \
-            and dst != "lpv_controller_node.gain_grid":
-        return "gain_synthesis may use only the gain-grid file format of the controller"
+            and dst not in DESIGN_FILE_FORMATS:
+        return "gain_synthesis may use only the design-file formats of the controller"
     if s_pkg in nodes and d_pkg == "gain_synthesis":
         return "a node package imports the synthesis"
     if floor(src) == "node" and floor(dst) == "node":
