@@ -2,8 +2,9 @@
 
 A controller spec (the scenario's ``controllers`` entries, ``--controller``) is one of
 
-- a built-in name: ``lpv`` (the paper's LPV), ``pi`` (SIMC PI baseline), ``manual``,
-  ``smith-pi`` (Smith-predictor PI) ...;
+- a built-in name: ``lpv`` (the paper-structure LPV), ``pi`` (SIMC PI baseline), ``manual``,
+  ``smith-pi`` (Smith-predictor PI), ``lpv-2dof`` (two-degree-of-freedom LPV: band-scheduled
+  certified feedback plus a scheduled reference path) ...;
 - a name registered by an installed package in the entry-point group ``map_testbed.controllers``
   (``my-law = my_package.laws:MyLaw`` in its ``pyproject.toml``);
 - ``package.module:ClassName`` (importable) or ``path/to/file.py:ClassName``.
@@ -41,6 +42,7 @@ BUILTIN = {
     "pi": "lpv_controller_node.control:PIController",
     "manual": "lpv_controller_node.control:ManualController",
     "smith-pi": "lpv_controller_node.smith:SmithPredictorPI",
+    "lpv-2dof": "lpv_controller_node.two_dof:LPV2DOF",
 }
 
 

@@ -47,8 +47,10 @@ from scenarios.studies.envelope import DesignEnvelope, design_envelope, exposure
 
 RECORD_SCHEMA = 1
 DEFAULT_SCENARIOS = ("paper_tracking", "paper_disturbance_noise", "paper_delay_underestimate")
-#: The laws a study compares unless told otherwise: the paper's LPV and the two baselines.
-DEFAULT_CONTROLLERS = ("lpv", "pi", "smith-pi")
+#: The laws a study compares unless told otherwise: the paper-structure LPV, the two baselines
+#: and the two-degree-of-freedom LPV of issue 10.
+DEFAULT_CONTROLLERS = ("lpv", "pi", "smith-pi", "lpv-2dof")
+
 
 @dataclass(frozen=True)
 class MetricSpec:
