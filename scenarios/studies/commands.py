@@ -120,7 +120,9 @@ def cmd_synthesis_report(args: argparse.Namespace) -> int:
     from scenarios.studies.synthesis_report import write_report
 
     path = write_report(Path(args.docs), args.gains, workers=args.workers,
-                        whole_box=args.whole_box, n_patients=args.patients)
+                        whole_box=args.whole_box, n_patients=args.patients,
+                        two_dof_cohorts=[Path(c) for c in args.two_dof_cohort],
+                        two_dof_patients=args.two_dof_patients)
     print(f"wrote {path}")
     return 0
 
@@ -197,4 +199,9 @@ def add_subcommands(subparsers: argparse._SubParsersAction) -> None:  # type: ig
     r.add_argument("--whole-box", default="lpv_controller_node/data/whole_box_gain_grid.json",
                    help="whole-box (polytopic) grid reported next to the default grid")
     r.add_argument("--patients", type=int, default=50, help="cohort size of the rate table")
+    r.add_argument("--two-dof-cohort", action="append", default=[], metavar="DIR",
+                   help="a `map-testbed cohort` folder with lpv-2dof, pi (and lpv) runs: its "
+                        "bounds check and issue-10 criteria are reported (repeatable)")
+    r.add_argument("--two-dof-patients", type=int, default=6,
+                   help="patients of the lpv-2dof certificate-coverage sample (simulated now)")
     r.set_defaults(func=cmd_synthesis_report)

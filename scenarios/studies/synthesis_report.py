@@ -7,6 +7,7 @@ closed-loop comparison and the cohort exposure table are simulated when the repo
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -53,11 +54,14 @@ WHOLE_BOX_PATH = "lpv_controller_node/data/whole_box_gain_grid.json"
 
 
 def write_report(docs: Path, gains: str | None = None, workers: int | None = None,
-                 whole_box: str | None = WHOLE_BOX_PATH, n_patients: int = 50) -> Path:
+                 whole_box: str | None = WHOLE_BOX_PATH, n_patients: int = 50,
+                 two_dof_cohorts: Sequence[Path] = (), two_dof_patients: int = 6) -> Path:
     """Write docs/synthesis.md and docs/figures/synthesis_*.png; return the markdown path.
 
     ``whole_box``: the polytopic whole-box grid reported next to the default one (skipped if the
-    file does not exist); ``n_patients``: cohort size of the rate/box exposure table.
+    file does not exist); ``n_patients``: cohort size of the rate/box exposure table;
+    ``two_dof_cohorts``: ``map-testbed cohort`` folders judged in the lpv-2dof sections
+    (:mod:`scenarios.studies.two_dof_report`), ``two_dof_patients`` its coverage sample.
     """
     grid = load_gain_grid(gains)
     d, v = grid.design, grid.verification
@@ -161,6 +165,9 @@ def write_report(docs: Path, gains: str | None = None, workers: int | None = Non
               "(`gain_synthesis.lmi.lmi9_blocks`), which a test uses to check that (19) is the "
               "congruence of (9) used in the proof of Theorem 2.",
               ""]
+    from scenarios.studies.two_dof_report import two_dof_sections
+
+    lines += two_dof_sections(docs, two_dof_cohorts, two_dof_patients)
     out = docs / "synthesis.md"
     out.write_text("\n".join(lines), encoding="utf-8")
     return out
