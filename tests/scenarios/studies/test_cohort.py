@@ -240,15 +240,15 @@ def test_cli_cohort_writes_tables_plots_and_summary(tmp_path: Path, test_grid_pa
                  "cohort_paper_tracking.png", "cohort_paper_disturbance_noise.png", "cohort_rates.png"):
         assert (out / name).stat().st_size > 0, name
     df = pd.read_csv(out / "per_patient.csv")
-    # the default laws: the paper's LPV and both baselines, 2 scenarios x 2 patients each
-    assert set(df["controller"]) == set(DEFAULT_CONTROLLERS) and len(df) == 12
+    # the default laws: the paper's LPV, both baselines and lpv-2dof, 2 scenarios x 2 patients
+    assert set(df["controller"]) == set(DEFAULT_CONTROLLERS) and len(df) == 16
     assert {"outside_design_box", "exceeds_rate_bounds", "iae_mmhg_s"} <= set(df)
     summary = json.loads((out / "cohort_summary.json").read_text())
     assert "Wilson" in summary["interval"]
     iae = [p for p in summary["paired"] if p["metric"] == "iae_mmhg_s"]
     assert sorted((p["scenario"], p["controller"], p["baseline"]) for p in iae) == [
         (s, c, "pi") for s in ("paper_disturbance_noise", "paper_tracking")
-        for c in ("lpv", "smith-pi")]
+        for c in ("lpv", "lpv-2dof", "smith-pi")]
     for p in iae:  # the summary agrees with the table
         sub = df[df["scenario"] == p["scenario"]].set_index(["controller", "patient"])["iae_mmhg_s"]
         wins = sum(sub[p["controller"]][i] < sub["pi"][i] for i in (0, 1))
