@@ -13,7 +13,12 @@ import pytest
 from lpv_controller_node.law import ControllerConfig, LawInput, PumpLimits
 from lpv_controller_node.registry import BUILTIN, resolve
 from lpv_controller_node.two_dof import LPV2DOF
-from lpv_controller_node.two_dof_design import FILE_KIND, SCHEMA_VERSION, load_two_dof_design
+from lpv_controller_node.two_dof_design import (
+    FILE_KIND,
+    SCHEMA_VERSION,
+    load_two_dof_design,
+    save_two_dof_design,
+)
 from map_interfaces.errors import ControllerConfigError, GainGridError
 
 
@@ -151,3 +156,12 @@ def test_design_slew_limit_is_applied_by_the_law(tmp_path: Path) -> None:
     out = law.step(law_input(0.0, 60.0, 80.0, 0.5, 250.0, 0.0, 10.0))
     assert out.rate_ml_per_h == pytest.approx(12.0)
     assert law.limits.max_slew_ml_per_h_per_s == 2.0
+
+
+def test_shipped_design_round_trips(tmp_path: Path) -> None:
+    d = load_two_dof_design()
+    save_two_dof_design(d, tmp_path / "copy.json")
+    again = load_two_dof_design(tmp_path / "copy.json")
+    assert again.bands == d.bands and again.reference == d.reference
+    assert again.scheduling == d.scheduling and again.extra == d.extra
+    assert json.loads((tmp_path / "copy.json").read_text())["certified_loop"] == "sampled-1s-zoh"
