@@ -90,6 +90,28 @@ def test_derived_bounds_hold_for_simulated_patients() -> None:
             prev = s
 
 
+def test_slew_limited_delay_rate_bound_holds_for_simulated_patients() -> None:
+    """|dtau| per 1 s step under a random pump that respects the slew limit (2 ml/h per s, ZOH)
+    stays below the slew-limit bound (reference: the patient integrator)."""
+    b = derive_bounds(slew_ml_per_h_per_s=2.0)
+    assert b.dtau_dt_max_slew_s_per_s is not None
+    rng = np.random.default_rng(11)
+    worst = 0.0
+    for _ in range(4):
+        p = Patient(PatientConfig(coefficients=PatientCoefficients.draw(rng)))
+        u, direction, prev = 0.0, 1.0, p.scheduling().tau_s
+        for _k in range(900):  # ramps at the full slew rate, direction flipped at random
+            if rng.random() < 0.03:
+                direction = -direction
+            u = min(max(u + 2.0 * direction, 0.0), 120.0)
+            p.advance(u, 1.0)
+            tau = p.scheduling().tau_s
+            worst = max(worst, abs(tau - prev))
+            prev = tau
+    assert worst <= b.dtau_dt_max_slew_s_per_s
+    assert worst > 0.0
+
+
 def test_slew_limit_makes_the_delay_rate_bound_below_one() -> None:
     b = derive_bounds(slew_ml_per_h_per_s=2.0)
     assert b.dtau_dt_max_slew_s_per_s is not None and b.dtau_dt_max_slew_s_per_s < 1.0
