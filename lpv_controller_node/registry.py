@@ -45,6 +45,10 @@ BUILTIN = {
     "lpv-2dof": "lpv_controller_node.two_dof:LPV2DOF",
 }
 
+#: The laws a comparison (demo, cohort, reproduction, estimation study) shows unless told
+#: otherwise: the paper-structure LPV, the two baselines and the two-degree-of-freedom LPV.
+DEFAULT_CONTROLLERS = ("lpv", "pi", "smith-pi", "lpv-2dof")
+
 
 @dataclass(frozen=True)
 class LawInfo:

@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from lpv_controller_node.registry import canonical, slug
+from lpv_controller_node.registry import DEFAULT_CONTROLLERS, canonical, slug
 from map_interfaces.scenario import load_scenario
 from scenarios.engine.law_options import (
     add_law_arguments,
@@ -22,7 +22,6 @@ from scenarios.engine.law_options import (
 )
 
 DEMO_SCENARIOS = ("paper_tracking", "paper_disturbance_noise", "paper_delay_underestimate")
-DEMO_CONTROLLERS = ("lpv", "pi", "smith-pi")
 
 
 def _overrides(scenario_name: str, controller: str | None, args: argparse.Namespace,
@@ -217,8 +216,8 @@ def add_subcommands(subparsers: argparse._SubParsersAction) -> None:  # type: ig
                                           "paper_delay_underestimate with each controller, each "
                                           "in three processes, and write comparison figures.")
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--controllers", default=",".join(DEMO_CONTROLLERS),
-                   help=f"comma list of control laws (default: {','.join(DEMO_CONTROLLERS)})")
+    p.add_argument("--controllers", default=",".join(DEFAULT_CONTROLLERS),
+                   help=f"comma list of control laws (default: {','.join(DEFAULT_CONTROLLERS)})")
     p.add_argument("--law-params", metavar="FILE",
                    help="YAML mapping controller spec -> {parameter: value}")
     p.add_argument("--duration-s", type=float, help="shorten every scenario [s]")

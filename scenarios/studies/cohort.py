@@ -36,7 +36,7 @@ import pandas as pd
 
 from lpv_controller_node.estimation.estimator import source_fingerprint
 from lpv_controller_node.gain_grid import GainGrid, load_gain_grid
-from lpv_controller_node.registry import fingerprint, resolve, slug
+from lpv_controller_node.registry import DEFAULT_CONTROLLERS, fingerprint, resolve, slug
 from lpv_controller_node.step import gain_grid_path
 from map_interfaces.errors import CohortError, ControlLawError, ControllerConfigError, GainGridError
 from map_interfaces.scenario import Scenario, load_scenario, parse_scenario
@@ -48,9 +48,6 @@ from scenarios.studies.envelope import DesignEnvelope, design_envelope, exposure
 
 RECORD_SCHEMA = 1
 DEFAULT_SCENARIOS = ("paper_tracking", "paper_disturbance_noise", "paper_delay_underestimate")
-#: The laws a study compares unless told otherwise: the paper-structure LPV, the two baselines
-#: and the two-degree-of-freedom LPV of issue 10.
-DEFAULT_CONTROLLERS = ("lpv", "pi", "smith-pi", "lpv-2dof")
 
 
 @dataclass(frozen=True)

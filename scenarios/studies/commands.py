@@ -243,7 +243,7 @@ def add_subcommands(subparsers: argparse._SubParsersAction) -> None:  # type: ig
     e.add_argument("--seeds", default="3001,3002",
                    help="comma list of cohort seeds (default: 3001,3002, never tuned on)")
     e.add_argument("--controllers", default="",
-                   help="comma list of laws (default: lpv,pi,smith-pi and lpv-2dof if registered)")
+                   help=f"comma list of laws (default: {','.join(DEFAULT_CONTROLLERS)})")
     e.add_argument("--jump-patients", type=_non_negative_int, default=30,
                    help="patients of the delay-jump cohort, 0 to skip (default: 30)")
     e.add_argument("--ablation-patients", type=_non_negative_int, default=30,

@@ -31,7 +31,7 @@ import numpy as np
 import pandas as pd
 import yaml
 
-from lpv_controller_node.registry import available
+from lpv_controller_node.registry import DEFAULT_CONTROLLERS
 from map_interfaces.errors import CohortError
 from map_interfaces.scenario import Scenario, load_scenario
 from scenarios.studies.cohort import DEFAULT_SCENARIOS, CohortSpec, run_cohort
@@ -52,9 +52,8 @@ ESTIMATOR_SUFFIX = "-estimator"
 
 
 def default_controllers() -> tuple[str, ...]:
-    """The study's laws: the paper's LPV, the PI, the Smith-predictor PI, and the robust 2-DOF
-    LPV when the registry has it."""
-    return ("lpv", "pi", "smith-pi") + tuple(c for c in LPV_LAWS[1:] if c in available())
+    """The study's laws: the comparison's default laws (``registry.DEFAULT_CONTROLLERS``)."""
+    return DEFAULT_CONTROLLERS
 
 
 @dataclass(frozen=True)
