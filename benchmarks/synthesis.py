@@ -1,6 +1,7 @@
 """Synthesis benchmark: build/compile time, re-solve time, ratio, full default synthesis time.
 
-Run: ``python benchmarks/synthesis.py [--skip-full]``.
+Run: ``python benchmarks/synthesis.py [--skip-full] [--two-dof]`` (``--two-dof``: the lpv-2dof
+design's time, given separately).
 """
 
 from __future__ import annotations
@@ -61,6 +62,8 @@ def bench_polytopic() -> None:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--skip-full", action="store_true")
+    ap.add_argument("--two-dof", action="store_true",
+                    help="also time the lpv-2dof design (issue 10 target: < 10 min; about 4-5 min)")
     a = ap.parse_args()
     for points in (3, 5):
         for v in (Variant.PAPER, Variant.RIGOROUS):
@@ -72,6 +75,13 @@ def main() -> None:
         t0 = time.perf_counter()
         run = run_synthesis(load_config(), show_progress=False, log=lambda *_: None)
         print(f"full default synthesis: {time.perf_counter() - t0:.1f} s ({run.status.value})")
+    if a.two_dof:
+        from gain_synthesis.two_dof_synthesis import run_two_dof_synthesis
+
+        t0 = time.perf_counter()
+        two = run_two_dof_synthesis()
+        print(f"lpv-2dof design (bands, checks, rho margins): {time.perf_counter() - t0:.1f} s "
+              f"(checks {'passed' if two.ok else 'FAILED'})")
 
 
 if __name__ == "__main__":
