@@ -49,6 +49,14 @@ BUILTIN = {
 #: otherwise: the paper-structure LPV, the two baselines and the two-degree-of-freedom LPV.
 DEFAULT_CONTROLLERS = ("lpv", "pi", "smith-pi", "lpv-2dof")
 
+#: How figures and tables name the built-in laws (others: the spec in capitals).
+_DISPLAY_NAMES = {"lpv": "paper LPV", "lpv-2dof": "LPV-2DOF", "pi": "PI", "smith-pi": "Smith PI"}
+
+
+def display_name(spec: str) -> str:
+    """A law's name in figures and tables: ``lpv`` is labelled as the paper's LPV."""
+    return _DISPLAY_NAMES.get(spec, spec.upper())
+
 
 @dataclass(frozen=True)
 class LawInfo:

@@ -20,6 +20,7 @@ import numpy as np
 import pandas as pd
 from scipy.stats import norm
 
+from lpv_controller_node.registry import display_name
 from scenarios.studies.cohort import COMPARED_METRICS, MetricSpec
 from scenarios.studies.envelope import DesignEnvelope
 
@@ -222,7 +223,8 @@ def plot_distributions(df: pd.DataFrame, path: Path, scenario: str,
     for ax, m in zip(axes.flat, shown, strict=False):
         data = [sub.loc[sub["controller"] == c, m.name].dropna().to_numpy() for c in controllers]
         box = ax.boxplot(data, patch_artist=True, widths=0.6)
-        ax.set_xticks(range(1, len(controllers) + 1), [c.upper() for c in controllers])
+        ax.set_xticks(range(1, len(controllers) + 1), [display_name(c) for c in controllers],
+                      rotation=20, fontsize=8)
         for patch, c in zip(box["boxes"], controllers, strict=True):
             patch.set_facecolor(COLORS.get(c, "tab:gray"))
             patch.set_alpha(0.45)
@@ -258,7 +260,7 @@ def plot_rates(df: pd.DataFrame, envelope: DesignEnvelope, path: Path) -> Path:
         hi = max(float(df[col].max()), bound) * 1.05
         bins = np.linspace(0.0, hi if hi > 0 else 1.0, 30)
         for c in sorted(df["controller"].unique()):
-            ax.hist(df.loc[df["controller"] == c, col], bins=bins, alpha=0.5, label=c.upper(),
+            ax.hist(df.loc[df["controller"] == c, col], bins=bins, alpha=0.5, label=display_name(c),
                     color=COLORS.get(c, "tab:gray"))
         ax.axvline(bound, color="k", ls="--", lw=1.2, label="design bound")
         ax.set_xlabel(label)

@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from lpv_controller_node.gain_grid import DEFAULT_GAIN_GRID_PATH, GainGrid, file_sha256, load_gain_grid
+from lpv_controller_node.registry import display_name
 from map_interfaces.paper import TABLE_II
 from map_interfaces.scenario import Scenario, load_scenario
 from scenarios.engine.closed_loop import simulate
@@ -278,8 +279,8 @@ def reproduce(out_dir: str | Path, *, gain_grid_path: str | Path | None = None,
             result = simulate(scenario, kind, gain_grid=grid if kind == "lpv" else None)
             series = series_of(result.records)
             values[kind] = run_values(series, scenario)
-            runs.append((f"{kind.upper()} (in-process)", _plot_series(result.records, series)))
-        title = " vs ".join(k.upper() for k in controllers)
+            runs.append((f"{display_name(kind)} (in-process)", _plot_series(result.records, series)))
+        title = " vs ".join(display_name(k) for k in controllers)
         figures.append(plot_comparison(runs, f"{scenario.name}: {title}",
                                        fig_dir / f"reproduction_{name}.png"))
         figures.append(_plot_scheduling(runs, f"{scenario.name}: scheduling parameters",
@@ -298,7 +299,7 @@ def reproduce(out_dir: str | Path, *, gain_grid_path: str | Path | None = None,
             md += ["No output disturbance in this scenario (d_o = 0); noise intensity "
                    f"{scenario.noise.intensity_mmhg2_s:g} mmHg^2 s.", ""]
         rows = [*TABLE_METRICS, *extra]
-        md += ["| metric | " + " | ".join(k.upper() for k in controllers) + " |",
+        md += ["| metric | " + " | ".join(display_name(k) for k in controllers) + " |",
                "|---" * (len(controllers) + 1) + "|"]
         md += [f"| {label} | " + " | ".join(_fmt(values[c].get(k, math.nan)) for c in controllers)
                + " |" for k, label in rows] + [""]
