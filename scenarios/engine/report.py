@@ -6,6 +6,7 @@ import json
 from collections.abc import Sequence
 from pathlib import Path
 
+from lpv_controller_node.registry import display_name
 from scenarios.engine.plots import Series, plot_comparison
 from scenarios.engine.results import format_value, read_manifest, read_timeseries
 
@@ -23,7 +24,7 @@ TABLE_METRICS = (
 
 
 def run_label(manifest: dict[str, object]) -> str:
-    label = f"{str(manifest.get('controller', '?')).upper()} ({manifest.get('path', '?')})"
+    label = f"{display_name(str(manifest.get('controller', '?')))} ({manifest.get('path', '?')})"
     if not manifest.get("complete", False):
         label += " INCOMPLETE"
     return label

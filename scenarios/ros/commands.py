@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from lpv_controller_node.registry import DEFAULT_CONTROLLERS, canonical, slug
+from lpv_controller_node.registry import DEFAULT_CONTROLLERS, canonical, display_name, slug
 from map_interfaces.scenario import load_scenario
 from scenarios.engine.law_options import (
     add_law_arguments,
@@ -131,7 +131,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
             print(f"  done in {result.wall_s:.1f} s -> {run_dir}", file=sys.stderr)
             dirs.append(run_dir)
         if dirs:
-            title = f"{name}: {' vs '.join(slug(c) for c in controllers)} (ROS 2)"
+            title = f"{name}: {' vs '.join(display_name(c) for c in controllers)} (ROS 2)"
             for p in write_comparison(dirs, out / name, title=title):
                 print(p)
     return 1 if failures else 0
