@@ -177,16 +177,21 @@ def params_for(spec: str, law_params: dict[str, dict[str, Any]]) -> dict[str, An
 
 
 def fingerprint(spec: str) -> str:
-    """SHA-256 of the source file of a non-built-in law ('' for built-ins): a cohort re-runs a
-    patient when the law's code changed."""
-    if spec in BUILTIN:
-        return ""
+    """SHA-256 of the source file of a law, and for a built-in also of the shipped design files
+    (``lpv_controller_node/data``): a cohort re-runs a patient when the law's code or its shipped
+    design changed ('' when the source cannot be found)."""
     factory, _ = resolve(spec)
     try:
         source = inspect.getsourcefile(factory)
-        return hashlib.sha256(Path(source).read_bytes()).hexdigest() if source else ""
+        if not source:
+            return ""
+        digest = hashlib.sha256(Path(source).read_bytes())
     except (OSError, TypeError):
         return ""
+    if spec in BUILTIN:
+        for path in sorted((Path(__file__).parent / "data").glob("*")):
+            digest.update(path.name.encode() + path.read_bytes())
+    return digest.hexdigest()
 
 
 def slug(spec: str) -> str:

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from lpv_controller_node.law import ControlInput, ControllerConfig, LawRunner, PumpLimits
-from lpv_controller_node.registry import BUILTIN, build_user_law, describe, resolve, slug
+from lpv_controller_node.registry import BUILTIN, build_user_law, describe, fingerprint, resolve, slug
 from map_interfaces.errors import ControlLawError, ControllerConfigError
 from map_interfaces.scenario import load_scenario, parse_scenario
 from scenarios.engine.closed_loop import simulate
@@ -138,3 +138,12 @@ def test_smith_predictor_removes_the_delay_from_the_loop() -> None:
     assert np.max(np.abs(y1[tau:] - y0[:-tau])) < 1e-9
     assert np.max(np.abs(y1[:tau] - 70.0)) < 1e-12  # nothing arrives before the delay
     assert not math.isclose(float(np.max(u0)), 0.0)
+
+
+def test_built_in_laws_have_a_code_fingerprint() -> None:
+    """A cohort's cache keys on it: a built-in law's code or shipped design changing must re-run
+    (it used to be '' for built-ins, so edited built-ins returned stale cached runs)."""
+    prints = {name: fingerprint(name) for name in ("lpv", "smith-pi", "lpv-2dof")}
+    assert all(len(v) == 64 for v in prints.values()), prints
+    assert len(set(prints.values())) == 3  # control.py, smith.py, two_dof.py
+    assert fingerprint("lpv") == fingerprint("pi")  # same module, same shipped data
