@@ -82,6 +82,9 @@ class ControllerNode(Node):
         self.sched_topic = n.ESTIMATE_TOPIC if self.estimated else n.SCHEDULING_TOPIC
         self.buffer = StampBuffer(("map", "scheduling", "step"))
         self.pumps: dict[int, DiagnosticArray] = {}
+        # joined mid-run: re-synchronise until the pump reports one of our commands applied (a
+        # first answer that arrives after the step's command timeout is dropped as stale)
+        self.resyncing = False
         self.operator: list[OperatorRequest] = []
         self.finished: str | None = None
         self.error: str | None = None
@@ -149,14 +152,14 @@ class ControllerNode(Node):
             self._progress()
 
     def _on_pump(self, msg: DiagnosticArray) -> None:
-        if self.n_done == 0:  # only needed to re-synchronise a (re)started controller
+        if self.n_done == 0 or self.resyncing:  # only to re-synchronise a (re)started controller
             self.pumps = {w.header_ns(msg): msg}
             self._progress()
 
     def _complete(self, ns: int) -> bool:
         # joining a run in progress: wait for the pump's report of the previous step
         return self.buffer.complete(ns) and (
-            self.n_done > 0 or ns == 0 or (ns - self.h_ns) in self.pumps)
+            (self.n_done > 0 and not self.resyncing) or ns == 0 or (ns - self.h_ns) in self.pumps)
 
     def _progress(self) -> None:
         if not self._ready:
@@ -188,7 +191,7 @@ class ControllerNode(Node):
         t_s = self.k * self.h_s  # same as the in-process loop
         stamp_s = stamp_to_s(sample.stamp_ns, self.h_s, self.h_ns)
         extra = ""
-        if self.n_done == 0 and ns > 0:
+        if (self.n_done == 0 and ns > 0) or self.resyncing:
             extra = self._resync(ns, t_s, ControlInput(
                 stamp_s, sample.map_mmhg, reference, rho_hat.K_mmhg_h_per_ml, rho_hat.T_s,
                 rho_hat.tau_s))
@@ -209,12 +212,22 @@ class ControllerNode(Node):
             out.scheduling_clamped, out.measurement_valid, alarms, self.kind)))
 
     def _resync(self, ns: int, t_s: float, inp: ControlInput) -> str:
-        """Started mid-run: seed the law so its first command is the pump's current rate."""
-        rate = w.decode_pump_status(self.pumps[ns - self.h_ns]).rate_ml_per_h
+        """Started mid-run: seed the law so its first command is the pump's current rate; again
+        at the next step if the pump did not apply that command (it came after the timeout)."""
+        pump = w.decode_pump_status(self.pumps[ns - self.h_ns])
+        again = self.resyncing
+        self.resyncing = False
+        if again and math.isfinite(pump.commanded_ml_per_h):  # the pump applied our command
+            self.pumps.clear()
+            return ""
+        rate = pump.rate_ml_per_h
         if not math.isfinite(rate):  # the pump reported no rate
             return ""
         rejoin(self.controller, rate, inp)
-        message = f"joined the run at t = {t_s:g} s: resynchronised to the pump's {rate:g} ml/h"
+        self.resyncing = True  # confirmed by the pump's report of this step
+        message = (f"{'re-joined' if again else 'joined'} the run at t = {t_s:g} s: "
+                   f"resynchronised to the pump's {rate:g} ml/h"
+                   + (" (the first command came after the step's timeout)" if again else ""))
         self.get_logger().warn(message)
         self.pub_alarm.publish(w.encode_alarm(ns, AlarmEvent(
             AlarmKind.CONTROLLER_RESYNC.value, AlarmPriority.LOW.value, t_s, n.CONTROLLER_NODE,

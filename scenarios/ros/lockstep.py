@@ -129,10 +129,15 @@ class Answers:
                               if self.estimated or a[0] != n.ESTIMATE_TOPIC)
         self.store: dict[str, dict[int, Any]] = {t: {} for t, _ in ANSWERS}
         self.now_ns = 0
+        # alarms of controller answers that came too late for their own row (a controller that
+        # joins the run mid-step answers after the command timeout): reported on the next row
+        self.carried_alarms: list[str] = []
 
     def put(self, topic: str, ns: int, value: Any) -> None:
         if ns >= self.now_ns:
             self.store[topic][ns] = value
+        elif topic == n.CONTROLLER_STATUS_TOPIC and value.alarms:
+            self.carried_alarms.append(value.alarms)
 
     def missing(self, ns: int, timed_out: bool = False) -> list[tuple[str, str]]:
         """(topic, owner) still missing for step ``ns``; after a command timeout, the patient's."""
@@ -140,7 +145,9 @@ class Answers:
                 and not (timed_out and topic in CONTROL_TOPICS)]
 
     def done(self, ns: int) -> None:
-        """Step ``ns`` is written: late answers of past steps are never used."""
+        """Step ``ns`` is written: late answers of past steps are never used (their alarms are
+        carried to the next row)."""
+        self.now_ns = max(self.now_ns, ns + self.h_ns)
         for s in self.store.values():
             for old in [k for k in s if k <= ns]:
                 del s[old]
@@ -174,8 +181,11 @@ class Answers:
             out = ControlOutput(meas.t_s, pump.delivered_ml_per_h, ControllerMode.STOPPED,
                                 u_a_ml_per_h=math.nan, x_e_mmhg_s=math.nan,
                                 measurement_valid=False)
-        alarms = "|".join(x for x in (status.alarms if answered and status and not self.external
-                                      else "", pump.alarms) if x)
+        own = status.alarms if answered and status and not self.external else ""
+        alarms = "|".join(x for x in (*self.carried_alarms, own, pump.alarms) if x)
+        self.carried_alarms = []
+        if not answered and status is not None and status.alarms and not self.external:
+            self.carried_alarms.append(status.alarms)  # its command did not count: next row
         rec = make_record(meas, rho_hat, reference_mmhg, out, map_mmhg=sample.map_mmhg,
                           map_stamp_s=stamp_to_s(sample.stamp_ns, h, self.h_ns),
                           delivered_ml_per_h=pump.delivered_ml_per_h,

@@ -112,7 +112,8 @@ def test_controller_killed_and_restarted(tmp_path: Path) -> None:
     assert all(r.delivered_ml_per_h == before.infusion_ml_per_h for r in gap
                if r.t_s < watchdog.t_s)
     assert all(r.delivered_ml_per_h == 20.0 for r in gap if r.t_s >= watchdog.t_s)
-    # the restarted controller's first command equals the delivered rate: no jump
+    # the restarted controller's first applied command equals the delivered rate: no jump (a
+    # first answer that came after the step's timeout is re-synchronised at the next step)
     first = next(i for i, r in enumerate(rec) if "controller_resync" in r.alarms)
     assert rec[first].mode == "auto"
     assert abs(rec[first].infusion_ml_per_h - rec[first - 1].delivered_ml_per_h) < 1e-6

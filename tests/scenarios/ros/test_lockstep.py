@@ -8,8 +8,18 @@ import json
 import pytest
 
 from map_interfaces import names as n
-from map_interfaces.messages import ControllerInfo, EstimatorInfo, PatientInfo
+from map_interfaces.messages import (
+    ControllerInfo,
+    ControllerStatus,
+    EstimatorInfo,
+    InfusionCommand,
+    MapSample,
+    PatientInfo,
+    PumpStatus,
+    Truth,
+)
 from map_interfaces.scenario import load_scenario
+from map_interfaces.values import SchedulingParameters
 from scenarios.ros.lockstep import Answers, RunFailed, diagnose, effective_scenario, ready_owners
 
 ORACLE = load_scenario("paper_tracking")
@@ -53,3 +63,39 @@ def test_the_estimator_must_run_the_controllers_scheduling_settings() -> None:
         effective_scenario(ESTIMATED, _infos(other), "lpv")
     with pytest.raises(RunFailed, match="the runner's scenario on the oracle"):
         effective_scenario(ORACLE, _infos(same), "lpv")  # the runner would not wait for it
+
+
+def _patient_answers(answers: Answers, ns: int, pump_alarms: str = "") -> None:
+    answers.put(n.MAP_TOPIC, ns, MapSample(ns, ns, 80.0))
+    answers.put(n.SCHEDULING_TOPIC, ns, SchedulingParameters(0.5, 250.0, 35.0))
+    answers.put(n.TRUTH_TOPIC, ns, Truth(ns / 1e9, 80.0, 0.0, 0.5, 250.0, 35.0))
+    answers.put(n.PUMP_STATUS_TOPIC, ns, PumpStatus("commanded", 20.0, 20.0, 20.0, pump_alarms,
+                                                    "", 0, 0))
+
+
+def _controller_answers(answers: Answers, ns: int, alarms: str) -> None:
+    answers.put(n.INFUSION_TOPIC, ns, InfusionCommand(20.0, "tok"))
+    answers.put(n.CONTROLLER_STATUS_TOPIC, ns, ControllerStatus(
+        "auto", 20.0, 20.0, 0.0, False, False, True, alarms, "pi"))
+
+
+@pytest.mark.parametrize("when", ["after the timeout", "after the row"])
+def test_a_late_answers_alarm_is_reported_on_the_next_row(when: str) -> None:
+    """A controller that joins mid-step answers after the command timeout: its controller_resync
+    must not vanish from the series (it did, under load, in the restart fault scenario)."""
+    h = 10**9
+    answers = Answers(ORACLE, h)
+    answers.now_ns = 0
+    _patient_answers(answers, 0, "pump_watchdog")
+    if when == "after the timeout":
+        _controller_answers(answers, 0, "controller_resync")
+    first = answers.record(0, 85.0, timed_out=True)
+    answers.done(0)
+    if when == "after the row":
+        _controller_answers(answers, 0, "controller_resync")  # step 0 is already written
+    answers.now_ns = h
+    _patient_answers(answers, h)
+    _controller_answers(answers, h, "")
+    second = answers.record(h, 85.0)
+    assert first.mode == "no_command" and first.alarms == "pump_watchdog"
+    assert second.mode != "no_command" and second.alarms == "controller_resync"
