@@ -136,14 +136,16 @@ def grid_fingerprint(grid: GainGrid) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def task_hash(scenario: Scenario, controller: str, grid_sha: str | None, law_sha: str) -> str:
+def task_hash(scenario: Scenario, controller: str, grid_sha: str | None, law_sha: str,
+              estimator_sha: str) -> str:
     """What a cached run depends on: the scenario, the law and its code (``law_sha``,
-    :func:`lpv_controller_node.registry.fingerprint`), the LPV's grid and the estimator's code."""
+    :func:`lpv_controller_node.registry.fingerprint`), the LPV's grid and, when the scenario
+    schedules on it, the estimator's code (``estimator_sha``, :func:`source_fingerprint`)."""
     doc = {"schema": RECORD_SCHEMA, "scenario": scenario.model_dump(mode="json"),
            "controller": controller, "gain_grid": grid_sha if controller == "lpv" else None,
            "law_source": law_sha}
     if scenario.scheduling.source == "estimator":
-        doc["estimator_source"] = source_fingerprint()
+        doc["estimator_source"] = estimator_sha
     return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
 
 
@@ -322,14 +324,15 @@ def plan_tasks(spec: CohortSpec, out_dir: Path, grids: Mapping[str, GainGrid | N
     tasks = []
     shas = {k: grid_fingerprint(g) if g is not None else None for k, g in grids.items()}
     params = {k: dict(v) for k, v in spec.law_params.items()}
-    law_shas = {c: fingerprint(c) for c in spec.controllers}
+    law_shas = {c: fingerprint(c) for c in spec.controllers}  # read once per plan, not per task
+    estimator_sha = source_fingerprint()
     for base in load_scenarios(spec.scenarios):
         base = with_law_params(base, params)
         for i in range(spec.n_patients):
             sc = patient_scenario(base, i, spec.seed, duration_s=spec.duration_s)
             for c in spec.controllers:
-                tasks.append(CohortTask(sc, c, i, task_hash(sc, c, shas[base.name], law_shas[c]),
-                                        task_path(out_dir, sc.name, c, i)))
+                thash = task_hash(sc, c, shas[base.name], law_shas[c], estimator_sha)
+                tasks.append(CohortTask(sc, c, i, thash, task_path(out_dir, sc.name, c, i)))
     return tasks
 
 

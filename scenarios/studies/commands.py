@@ -129,11 +129,11 @@ def cmd_synthesis_report(args: argparse.Namespace) -> int:
 
 
 def cmd_estimation(args: argparse.Namespace) -> int:
-    from scenarios.studies.estimation import EstimationStudySpec, default_controllers, run_study
+    from scenarios.studies.estimation import EstimationStudySpec, run_study
     from scenarios.studies.estimation_report import write_report
 
     controllers = tuple(canonical(c) for c in split_list([args.controllers])) or \
-        default_controllers()
+        DEFAULT_CONTROLLERS
     seeds = tuple(int(s) for s in split_list([args.seeds]))
     spec = EstimationStudySpec(n_patients=args.patients, seeds=seeds, controllers=controllers,
                                jump_patients=args.jump_patients,

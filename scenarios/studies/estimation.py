@@ -23,7 +23,7 @@ import math
 import statistics
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -51,9 +51,6 @@ LAW_AGNOSTIC = {"K_rate_sensitivity_h_per_ml": 0.0, "T_rise_s_per_ml": 0.0,
 ESTIMATOR_SUFFIX = "-estimator"
 
 
-def default_controllers() -> tuple[str, ...]:
-    """The study's laws: the comparison's default laws (``registry.DEFAULT_CONTROLLERS``)."""
-    return DEFAULT_CONTROLLERS
 
 
 @dataclass(frozen=True)
@@ -62,7 +59,7 @@ class EstimationStudySpec:
 
     n_patients: int
     seeds: tuple[int, ...]
-    controllers: tuple[str, ...] = field(default_factory=default_controllers)
+    controllers: tuple[str, ...] = DEFAULT_CONTROLLERS
     scenarios: tuple[str, ...] = DEFAULT_SCENARIOS
     jump_patients: int = 30
     jump_controllers: tuple[str, ...] = ("lpv", "pi")
