@@ -38,6 +38,24 @@ class Stopped(KeyboardInterrupt):
         self.exit_code = 128 + signum
 
 
+def stop_behind(exc: BaseException) -> Stopped | None:
+    """The :class:`Stopped` that caused ``exc``, if any.
+
+    A stop signal can arrive while C++ runs Python code (rclpy builds a message in
+    ``deserialize_message`` inside a subscription callback); pybind11 then re-raises the
+    :class:`Stopped` as a ``TypeError`` whose cause it is. Found through ``__cause__`` and
+    ``__context__``.
+    """
+    seen: set[int] = set()
+    cur: BaseException | None = exc
+    while cur is not None and id(cur) not in seen:
+        if isinstance(cur, Stopped):
+            return cur
+        seen.add(id(cur))
+        cur = cur.__cause__ or cur.__context__
+    return None
+
+
 def signal_name(signum: int) -> str:
     return signal.Signals(signum).name
 

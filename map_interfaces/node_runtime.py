@@ -17,7 +17,13 @@ from collections.abc import Callable, Sequence
 from typing import Any, Protocol
 
 from map_interfaces.errors import MapTestbedConfigError
-from map_interfaces.lifecycle import Stopped, ignore_stop_signals, install_stop_handlers, watch_lifeline
+from map_interfaces.lifecycle import (
+    Stopped,
+    ignore_stop_signals,
+    install_stop_handlers,
+    stop_behind,
+    watch_lifeline,
+)
 
 
 class LockstepNode(Protocol):
@@ -61,12 +67,15 @@ def spin_until_done(node: Any, executor: Any) -> int:
 
 def run_node(factory: Callable[[], Any], args: list[str] | None = None, *, name: str,
              body: Callable[[Any, Any], int] = spin_until_done,
-             on_interrupt: Callable[[Any, Stopped], int] | None = None) -> int:
+             on_interrupt: Callable[[Any, Stopped], int] | None = None,
+             on_crash: Callable[[Any, BaseException], None] | None = None) -> int:
     """Init rclpy, build the node, run ``body(node, executor)``; return the exit code.
 
     Exit codes: ``body``'s (0 done, 1 failed), 2 configuration error, ``128 + signal`` when
     stopped (130 SIGINT, 143 SIGTERM or a lost launcher, 129 SIGHUP; ``on_interrupt(node, stop)``
-    may flush and choose the code).
+    may flush and choose the code), also when the stop surfaced re-wrapped by C++
+    (:func:`~map_interfaces.lifecycle.stop_behind`). Any other exception calls
+    ``on_crash(node, exc)`` (flush, mark the result incomplete) and propagates (traceback, 1).
     """
     from rclpy.executors import ExternalShutdownException
 
@@ -87,13 +96,24 @@ def run_node(factory: Callable[[], Any], args: list[str] | None = None, *, name:
         executor.add_node(node)
         return body(node, executor)
     except Stopped as stop:
-        if node is not None and on_interrupt is not None:
-            return on_interrupt(node, stop)
-        return stop.exit_code
+        return _stopped(node, stop, on_interrupt)
     except ExternalShutdownException:
         return 0
+    except Exception as exc:
+        behind = stop_behind(exc)
+        if behind is not None:
+            return _stopped(node, behind, on_interrupt)
+        if node is not None and on_crash is not None:
+            on_crash(node, exc)
+        raise
     finally:
         teardown(executor, node)
+
+
+def _stopped(node: Any, stop: Stopped, on_interrupt: Callable[[Any, Stopped], int] | None) -> int:
+    if node is not None and on_interrupt is not None:
+        return on_interrupt(node, stop)
+    return stop.exit_code
 
 
 def init_rclpy(args: list[str] | None, name: str) -> int:

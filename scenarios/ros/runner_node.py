@@ -24,7 +24,7 @@ from sensor_msgs.msg import JointState
 
 from map_interfaces import names as n
 from map_interfaces import wire as w
-from map_interfaces.lifecycle import Stopped
+from map_interfaces.lifecycle import Stopped, stop_signals_ignored
 from map_interfaces.messages import STATE_WAITING, RunnerInfo, StepCommand
 from map_interfaces.node_runtime import missing_writers, run_node
 from map_interfaces.params import RUNNER_PARAMS, declare, declare_scenario
@@ -223,17 +223,28 @@ class RunnerNode(Node):
 
     def interrupted(self, stop: Stopped) -> int:
         """A stop signal or a lost launcher: flush, mark the folder incomplete with the cause."""
-        self.finish(None, False, stop.reason)
+        with stop_signals_ignored():  # a second signal must not leave the folder 'running'
+            self.finish(None, False, stop.reason)
         print(f"{n.RUNNER_NODE}: {stop.reason}; result folder marked incomplete", file=sys.stderr)
         return stop.exit_code
 
+    def crashed(self, exc: BaseException) -> None:
+        """An unexpected error: flush, mark the folder incomplete with it (the traceback follows)."""
+        with stop_signals_ignored():
+            self.finish(None, False, f"crashed: {type(exc).__name__}: {exc}")
+
     def finish(self, executor: Any, complete: bool, reason: str) -> None:
-        """Flush the recording, finalize the folder, tell the nodes, give them time to leave."""
+        """Flush the recording, finalize the folder, tell the nodes, give them time to leave.
+
+        The folder is finalized even when closing the recording fails (the failure is logged)."""
         rows = self.writer.rows if self.writer is not None else 0
         with contextlib.suppress(Exception):  # the context may be shut down already
             self._publish_info(w.LEVEL_OK if complete else w.LEVEL_ERROR, RunnerInfo(
                 final_state(complete, reason), self.scenario.name, reason, rows))
-        self.recording.close()
+        try:
+            self.recording.close()
+        except Exception as exc:  # the folder must still be finalized
+            print(f"{n.RUNNER_NODE}: error: closing the recording failed: {exc}", file=sys.stderr)
         if self.writer is not None:
             self.writer.finalize(complete, reason, plots=self.settings.plots)
         if executor is not None and complete:
@@ -243,7 +254,8 @@ class RunnerNode(Node):
 def main(args: list[str] | None = None) -> int:
     """Console script ``scenario_runner_node``; exit 0 complete, 1 failed, 2 config, 128 + signal."""
     return run_node(RunnerNode, args, name=n.RUNNER_NODE, body=lambda node, ex: node.run(ex),
-                    on_interrupt=lambda node, stop: node.interrupted(stop))
+                    on_interrupt=lambda node, stop: node.interrupted(stop),
+                    on_crash=lambda node, exc: node.crashed(exc))
 
 
 if __name__ == "__main__":
