@@ -99,7 +99,9 @@ class LawInput:
     ``reference_mmhg`` the target; ``K_mmhg_h_per_ml``, ``T_s``, ``tau_s`` the scheduling
     estimates (NaN when none is available); ``previous_rate_ml_per_h`` the rate delivered over
     the last period (after the limits and the supervisor); ``limits``, ``sample_period_s`` and
-    ``baseline_map_mmhg`` as in :class:`ControllerConfig`.
+    ``baseline_map_mmhg`` as in :class:`ControllerConfig`; ``K_sd_mmhg_h_per_ml``, ``T_sd_s``,
+    ``tau_sd_s`` the estimates' standard deviations (0 when the scheduling is taken as exact:
+    the oracle).
     """
 
     t_s: float
@@ -112,6 +114,9 @@ class LawInput:
     limits: PumpLimits
     sample_period_s: float
     baseline_map_mmhg: float
+    K_sd_mmhg_h_per_ml: float = 0.0
+    T_sd_s: float = 0.0
+    tau_sd_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -150,6 +155,9 @@ class ControlInput:
     K_mmhg_h_per_ml: float = math.nan
     T_s: float = math.nan
     tau_s: float = math.nan
+    K_sd_mmhg_h_per_ml: float = 0.0
+    T_sd_s: float = 0.0
+    tau_sd_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -228,7 +236,7 @@ class LawRunner:
         c = self.config
         return LawInput(inp.t_s, inp.map_mmhg, inp.reference_mmhg, inp.K_mmhg_h_per_ml, inp.T_s,
                         inp.tau_s, self.rate_ml_per_h, c.limits, c.sample_period_s,
-                        c.baseline_map_mmhg)
+                        c.baseline_map_mmhg, inp.K_sd_mmhg_h_per_ml, inp.T_sd_s, inp.tau_sd_s)
 
     def step(self, inp: ControlInput) -> ControlOutput:
         if self.guard_non_finite and not (math.isfinite(inp.map_mmhg)

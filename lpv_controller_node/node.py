@@ -194,7 +194,7 @@ class ControllerNode(Node):
         if (self.n_done == 0 and ns > 0) or self.resyncing:
             extra = self._resync(ns, t_s, ControlInput(
                 stamp_s, sample.map_mmhg, reference, rho_hat.K_mmhg_h_per_ml, rho_hat.T_s,
-                rho_hat.tau_s))
+                rho_hat.tau_s, rho_hat.K_sd_mmhg_h_per_ml, rho_hat.T_sd_s, rho_hat.tau_sd_s))
         for warning in apply_operator_requests(self.controller, self.kind, t_s, self.operator):
             self.get_logger().warn(warning)
         self.operator = []

@@ -97,7 +97,8 @@ def control(controller: Controller, t_s: float, map_mmhg: float, reference_mmhg:
     against its clock ``t_s``.
     """
     inp = ControlInput(t_s if stamp_s is None else stamp_s, map_mmhg, reference_mmhg,
-                       rho_hat.K_mmhg_h_per_ml, rho_hat.T_s, rho_hat.tau_s)
+                       rho_hat.K_mmhg_h_per_ml, rho_hat.T_s, rho_hat.tau_s,
+                       rho_hat.K_sd_mmhg_h_per_ml, rho_hat.T_sd_s, rho_hat.tau_sd_s)
     if isinstance(controller, SupervisedController):
         return controller.step(inp, now_s=t_s)
     return controller.step(inp)

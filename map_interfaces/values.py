@@ -16,12 +16,17 @@ from typing import NamedTuple
 class SchedulingParameters:
     """Scheduling parameters rho = [K, T, tau] of the plant (22): true values or an estimate.
 
-    ``K_mmhg_h_per_ml`` drug sensitivity [mmHg h/ml], ``T_s`` lag [s], ``tau_s`` delay [s].
+    ``K_mmhg_h_per_ml`` drug sensitivity [mmHg h/ml], ``T_s`` lag [s], ``tau_s`` delay [s];
+    ``*_sd_*`` their standard deviations when they are an estimate (0: taken as exact, as the
+    oracle's are).
     """
 
     K_mmhg_h_per_ml: float
     T_s: float
     tau_s: float
+    K_sd_mmhg_h_per_ml: float = 0.0
+    T_sd_s: float = 0.0
+    tau_sd_s: float = 0.0
 
 
 class SchedulingEstimate(NamedTuple):
@@ -65,8 +70,9 @@ class SchedulingEstimate(NamedTuple):
 
     @property
     def scheduling(self) -> SchedulingParameters:
-        """The (projected) estimate as the controller's scheduling parameters."""
-        return SchedulingParameters(self.K_mmhg_h_per_ml, self.T_s, self.tau_s)
+        """The (projected) estimate and its sd as the controller's scheduling parameters."""
+        return SchedulingParameters(self.K_mmhg_h_per_ml, self.T_s, self.tau_s,
+                                    self.K_sd_mmhg_h_per_ml, self.T_sd_s, self.tau_sd_s)
 
 
 #: Rejection reasons of :class:`SchedulingEstimate` ('' = accepted), by code.

@@ -17,7 +17,7 @@ from lpv_controller_node.registry import BUILTIN, build_user_law, describe, fing
 from map_interfaces.errors import ControlLawError, ControllerConfigError
 from map_interfaces.scenario import load_scenario, parse_scenario
 from scenarios.engine.closed_loop import simulate
-from tests.fixtures.laws import ConstantRate, FailsAt
+from tests.fixtures.laws import ConstantRate, FailsAt, SeesScheduling
 
 ROOT = Path(__file__).resolve().parents[2]
 FIXTURES = "tests.fixtures.laws"
@@ -147,3 +147,43 @@ def test_built_in_laws_have_a_code_fingerprint() -> None:
     assert all(len(v) == 64 for v in prints.values()), prints
     assert len(set(prints.values())) == 3  # control.py, smith.py, two_dof.py
     assert fingerprint("lpv") == fingerprint("pi")  # same module, same shipped data
+
+
+@pytest.mark.parametrize("source", ["oracle", "estimator"])
+def test_a_law_receives_the_scheduling_and_its_uncertainty(source: str) -> None:
+    """The law's K, T, tau and their sd are the recorded scheduling: the estimator's estimate
+    and sd on estimates; on the oracle the true values (this scenario has no oracle error)
+    with sd 0."""
+    import lpv_controller_node.step as step
+
+    sc = load_scenario(ROOT / "scenarios" / "paper_tracking.yaml").with_overrides(
+        duration_s=400.0, scheduling={"source": source})
+    laws: list[SeesScheduling] = []
+    build = step.build_user_law
+
+    def keep(spec: str, config: ControllerConfig, params: dict[str, object]) -> object:
+        law = build(spec, config, params)
+        laws.append(law)  # type: ignore[arg-type]
+        return law
+
+    step.build_user_law = keep  # type: ignore[assignment]
+    try:
+        result = simulate(sc, f"{FIXTURES}:SeesScheduling")
+    finally:
+        step.build_user_law = build  # type: ignore[assignment]
+    assert result.complete and len(laws) == 1
+    seen = {inp.t_s: inp for inp in laws[0].seen}
+    assert len(seen) == len(result.records) == 400
+    for rec in result.records:
+        inp = seen[rec.t_s]
+        assert (inp.K_mmhg_h_per_ml, inp.T_s, inp.tau_s) == (
+            rec.K_est_mmhg_h_per_ml, rec.T_est_s, rec.tau_est_s)
+        assert (inp.K_sd_mmhg_h_per_ml, inp.T_sd_s, inp.tau_sd_s) == (
+            rec.K_sd_mmhg_h_per_ml, rec.T_sd_s, rec.tau_sd_s)
+    sds = np.array([[r.K_sd_mmhg_h_per_ml, r.T_sd_s, r.tau_sd_s] for r in result.records])
+    if source == "oracle":
+        assert not sds.any()
+        assert all(r.K_est_mmhg_h_per_ml == r.K_mmhg_h_per_ml for r in result.records)
+    else:
+        assert (sds > 0).all()
+        assert sds[-1, 0] < sds[0, 0]  # 400 s of infusion at 30 ml/h: K is learnt
