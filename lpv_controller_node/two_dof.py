@@ -15,7 +15,9 @@ Sampled law at t_k (period h), deviations from MAP_b in mmHg, rates in ml/h::
               0 <= v_ff <= alpha u_max, the slew limit S, and a braking bound on |v_ff - r/K|
               (reference governor, so that r_m never passes r)
               r_m,k+1 = a_k r_m,k + K_k (1 - a_k) v_ff,k   (nominal response to v_ff)
-    y_m,k   = r_m(t_k - c_ref tau_hat_k)                         (linear interpolation)
+    y_m,k   = r_m(t_k - c_ref tau_c,k)                           (linear interpolation)
+              tau_c,k = min(tau_hat_k + c_sd sd(tau_hat_k), tau_max): a cautious delay
+              (tau_c = tau_hat on the oracle, whose sd is 0)
     fb      v_fb,k = (T_k / K_k) [kn_x (y_k - y_m,k) + kn_e x_e,k]   (plant-inverse scaling)
     integr. x_e,k+1 = x_e,k + h (y_m,k - y_k), frozen while the pump is saturated in the
             direction the error pushes; rescaled by kn_e,old / kn_e,new on a band change
@@ -70,7 +72,7 @@ class LPV2DOF:
     design_path:
         An ``lpv-2dof`` design file (default: the shipped one,
         ``lpv_controller_node/data/lpv_2dof_design.json``).
-    model_time_constant_s, ref_delay_factor, ff_headroom, model_order, feedforward:
+    model_time_constant_s, ref_delay_factor, ff_headroom, model_order, feedforward, delay_sd_factor:
         Override the design file's reference path (None: keep it). The feedback and its
         certificate do not depend on them.
     """
@@ -80,7 +82,8 @@ class LPV2DOF:
     def __init__(self, config: ControllerConfig, design_path: str | None = None,
                  model_time_constant_s: float | None = None,
                  ref_delay_factor: float | None = None, ff_headroom: float | None = None,
-                 model_order: int | None = None, feedforward: bool | None = None) -> None:
+                 model_order: int | None = None, feedforward: bool | None = None,
+                 delay_sd_factor: float | None = None) -> None:
         if design_path is not None and not Path(design_path).is_file():
             raise ControllerConfigError(f"lpv-2dof.design_path: no such file {design_path!r}")
         design = load_two_dof_design(design_path)
@@ -88,8 +91,9 @@ class LPV2DOF:
                                        ("ref_delay_factor", ref_delay_factor),
                                        ("ff_headroom", ff_headroom),
                                        ("model_order", model_order),
-                                       ("feedforward", feedforward)) if v is not None}
-        for key in ("model_time_constant_s", "ref_delay_factor", "ff_headroom"):
+                                       ("feedforward", feedforward),
+                                       ("delay_sd_factor", delay_sd_factor)) if v is not None}
+        for key in ("model_time_constant_s", "ref_delay_factor", "ff_headroom", "delay_sd_factor"):
             if key in overrides:
                 check_number(f"lpv-2dof.{key}", overrides[key], error=ControllerConfigError)
         if "feedforward" in overrides and not isinstance(feedforward, bool):
@@ -153,6 +157,13 @@ class LPV2DOF:
         return vs[j - 1] + (vs[j] - vs[j - 1]) * (target - t0) / (t1 - t0)
 
     # --- reference path ---------------------------------------------------------------------
+    def _cautious_tau(self, tau: float, inp: LawInput) -> float:
+        """tau_c = min(tau_hat + c_sd sd(tau_hat), tau_max); tau_hat itself when sd = 0."""
+        c_sd, sd = self.reference.delay_sd_factor, inp.tau_sd_s
+        if not (sd > 0.0 and c_sd > 0.0):
+            return tau
+        return min(tau + c_sd * sd, self.design.scheduling.tau_range_s[1])
+
     def _feedforward(self, r: float, K: float, T: float, h: float, previous_ff: float
                      ) -> tuple[float, float]:
         """(deliverable feedforward v_ff [ml/h], next reference-model state r_m [mmHg])."""
@@ -200,7 +211,7 @@ class LPV2DOF:
             self._model_t_s.pop(), self._model_mmhg.pop()
         self._model_t_s.append(inp.t_s)
         self._model_mmhg.append(rm)
-        y_m = self._delayed_model(inp.t_s, self.reference.ref_delay_factor * tau)
+        y_m = self._delayed_model(inp.t_s, self.reference.ref_delay_factor * self._cautious_tau(tau, inp))
         old, new = self.band_index, self.band_of(tau)
         bands = self.design.bands
         if new != old and bands[new].kn_e_per_s2 != 0.0:

@@ -109,7 +109,11 @@ class ReferencePath:
     ``model_time_constant_s``: T_m of the reference model [s] (order 2: two lags of T_m / 2);
     ``ff_headroom``: the feedforward may use at most ff_headroom * u_max [-];
     ``ref_delay_factor``: c_ref, the integrator compares y with the model output delayed by
-    c_ref * tau_hat [-]; ``feedforward``: use the plant-inverse feedforward; ``model_order``: 1 or 2.
+    c_ref * tau_c [-]; ``feedforward``: use the plant-inverse feedforward; ``model_order``: 1 or 2;
+    ``delay_sd_factor``: c_sd, the delay of that comparison is the cautious tau_c = tau_hat +
+    c_sd sd(tau_hat) (at most tau_max) [-]: an uncertain delay estimate (at the start of an
+    infusion the estimate lags the drug-driven rise of the delay) makes the integrator expect the
+    response later rather than too early; with exact scheduling (sd = 0, the oracle) tau_c = tau_hat.
     """
 
     model_time_constant_s: float = 10.0
@@ -117,11 +121,15 @@ class ReferencePath:
     ref_delay_factor: float = 2.0
     feedforward: bool = True
     model_order: int = 1
+    #: chosen on the estimator's tuning seed 3000 (12 patients, candidates 0, 1, 2): 2 brings the
+    #: first-step overshoot on estimates to the exact oracle's level (docs/estimation.md)
+    delay_sd_factor: float = 2.0
 
     def __post_init__(self) -> None:
         _num("reference.model_time_constant_s", self.model_time_constant_s, 0.0, lo_open=True)
         _num("reference.ff_headroom", self.ff_headroom, 0.0, 1.0)
         _num("reference.ref_delay_factor", self.ref_delay_factor, 0.0, 10.0)
+        _num("reference.delay_sd_factor", self.delay_sd_factor, 0.0, 10.0)
         if self.model_order not in (1, 2):
             raise ControllerConfigError(
                 f"reference.model_order: 1 or 2, got {self.model_order!r}")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -75,6 +76,27 @@ def test_feedforward_makes_the_delay_free_plant_follow_the_reference_model(
     assert x == pytest.approx(10.0, abs=0.05)
 
 
+@pytest.mark.parametrize(("tau_s", "tau_sd_s", "delay_s"), [
+    (10.0, 0.0, 10.0),    # exact scheduling (the oracle): tau_hat
+    (10.0, 5.0, 20.0),    # tau_hat + 2 sd
+    (65.0, 10.0, 70.0)])  # at most tau_max
+def test_the_integrator_compares_with_the_model_at_the_cautious_delay(
+        tmp_path: Path, tau_s: float, tau_sd_s: float, delay_s: float) -> None:
+    """y_m = r_m(t - c_ref tau_c), tau_c = min(tau_hat + c_sd sd, tau_max); c_ref = 1, c_sd = 2."""
+    law = LPV2DOF(ControllerConfig(), str(write_design(
+        tmp_path / "d.json", [(0.0, 70.0, -0.05, 1e-3)], delay_sd_factor=2.0)))
+    model: dict[float, float] = {}
+    u = 0.0
+    for k in range(200):
+        r = 70.0 if k < 5 else 80.0
+        inp = replace(law_input(float(k), 70.0, r, 0.5, 250.0, tau_s, u), tau_sd_s=tau_sd_s)
+        u = law.step(inp).rate_ml_per_h
+        model[float(k)] = law._model_mmhg[-1]  # r_m at t_k, as the law stored it
+        if k >= 80:
+            assert law.last_y_m_mmhg == model[k - delay_s]
+    assert model[199.0] > 9.0  # the model did move: the comparison is not trivially 0 = 0
+
+
 def test_anti_windup_freezes_the_integrator_at_the_pump_limit(tmp_path: Path) -> None:
     """MAP held 20 mmHg below target: the request saturates at u_max and conditional integration
     stops x_e; without anti-windup x_e grows by h * error every step."""
@@ -133,6 +155,7 @@ def test_resync_continues_the_rate(tmp_path: Path) -> None:
     ({"ff_headroom": 2.0}, "ff_headroom"),
     ({"model_order": 3}, "model_order"),
     ({"ref_delay_factor": math.nan}, "ref_delay_factor"),
+    ({"delay_sd_factor": -1.0}, "delay_sd_factor"),
     ({"feedforward": "yes"}, "feedforward"),
     ({"design_path": "/no/such/file.json"}, "design_path"),
 ])
