@@ -4,7 +4,10 @@ closed loop, on seeded cohorts (``map-testbed estimation``; the report is
 
 For each cohort seed, each paper scenario runs with each controller and patient twice: scheduled
 on the oracle (the scenario as shipped) and on the estimator (the same scenario with
-``scheduling.source: estimator``), on Dask through :func:`scenarios.studies.cohort.run_cohort`
+``scheduling.source: estimator``); a scenario whose oracle carries a deliberate error (the
+``estimation`` section: paper_delay_underestimate reports half the true delay) runs a third time
+on the exact oracle (the patient's true K, T, tau), the reference for the cost of estimation
+proper. On Dask through :func:`scenarios.studies.cohort.run_cohort`
 (resumable). Then a delay-jump cohort (the shipped ``delay_jump``, delay doubled at 2400 s, and
 its reverse) on the first seed, and, on the tuning seed 3000, the shipped estimator against a
 law-agnostic one (without the drift priors taken from the parameter laws (24a-c)). Every table
@@ -49,6 +52,11 @@ LAW_AGNOSTIC = {"K_rate_sensitivity_h_per_ml": 0.0, "T_rise_s_per_ml": 0.0,
                 "delay_rise_s_per_ml": 0.0, "delay_diffusion_s2_per_s": 0.5,
                 "K_drift_per_sqrt_s": 2e-3, "T_drift_per_sqrt_s": 1e-3}
 ESTIMATOR_SUFFIX = "-estimator"
+#: The oracle without the scenario's deliberate scheduling error (``estimation`` section reset):
+#: the patient's true K, T, tau. Run for the scenarios whose oracle has such an error (the paper's
+#: paper_delay_underestimate reports half the true delay), so that the cost of estimation proper
+#: (estimate against truth) is told apart from the effect of the scenario's error.
+EXACT_SUFFIX = "-exact"
 
 
 
@@ -88,14 +96,23 @@ class StudyResult:
     wall_s: dict[str, float]
 
 
+def has_oracle_error(scenario: Scenario) -> bool:
+    """The scenario's oracle is not the truth (its ``estimation`` section scales or biases it)."""
+    return scenario.estimation != type(scenario.estimation)()
+
+
 def variant(base: Scenario, folder: Path, suffix: str, source: str,
-            overrides: Mapping[str, Any] | None = None, **patient: Any) -> str:
-    """Write ``base`` scheduled on ``source`` (estimator ``overrides``, patient fields) as
-    ``folder/<name><suffix>.yaml``; return its path (a scenario spec for the cohort)."""
+            overrides: Mapping[str, Any] | None = None, *, exact: bool = False,
+            **patient: Any) -> str:
+    """Write ``base`` scheduled on ``source`` (estimator ``overrides``, patient fields; ``exact``:
+    without the oracle's ``estimation`` error) as ``folder/<name><suffix>.yaml``; return its path
+    (a scenario spec for the cohort)."""
     data = base.model_dump(mode="json")
     data["name"] = f"{base.name}{suffix}"
     data["scheduling"] = {"source": source, "estimator": dict(overrides or {})}
     data["patient"].update(patient)
+    if exact:
+        data["estimation"] = {}
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"{data['name']}.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
@@ -126,7 +143,9 @@ def run_study(spec: EstimationStudySpec, cohort_dir: str | Path, *, workers: int
     folder = out / "scenarios"
     bases = [load_scenario(s) for s in spec.scenarios]
     paired = [variant(b, folder, "", "oracle") for b in bases] + \
-        [variant(b, folder, ESTIMATOR_SUFFIX, "estimator") for b in bases]
+        [variant(b, folder, ESTIMATOR_SUFFIX, "estimator") for b in bases] + \
+        [variant(b, folder, EXACT_SUFFIX, "oracle", exact=True) for b in bases
+         if has_oracle_error(b)]
     cohorts, wall = {}, {}
     for seed in spec.seeds:
         t0 = time.perf_counter()
@@ -192,7 +211,17 @@ def _q(values: pd.Series, p: float) -> float:
 
 def base_name(scenario: str) -> str:
     """The paper scenario a variant belongs to."""
-    return scenario[:-len(ESTIMATOR_SUFFIX)] if scenario.endswith(ESTIMATOR_SUFFIX) else scenario
+    for suffix in (ESTIMATOR_SUFFIX, EXACT_SUFFIX):
+        if scenario.endswith(suffix):
+            return scenario[:-len(suffix)]
+    return scenario
+
+
+def source_of(df: pd.DataFrame) -> np.ndarray:
+    """Per run: 'est' (scheduled on the estimator), 'exact' (the oracle without the scenario's
+    error) or 'oracle' (the scenario's oracle as shipped)."""
+    return np.where(df["scheduled_on_estimator"] == 1.0, "est",
+                    np.where(df["scenario"].str.endswith(EXACT_SUFFIX), "exact", "oracle"))
 
 
 def accuracy_rows(df: pd.DataFrame) -> list[dict[str, Any]]:
@@ -213,27 +242,36 @@ def accuracy_rows(df: pd.DataFrame) -> list[dict[str, Any]]:
 
 
 def cost_rows(df: pd.DataFrame) -> list[dict[str, Any]]:
-    """Per (scenario, controller): the estimate runs against the oracle runs, patient by patient."""
+    """Per (scenario, controller): the estimate runs against the oracle runs, patient by patient,
+    and against the truth: the exact-oracle runs where the scenario's oracle has an error
+    (``exact``: True), else the oracle runs themselves (they are the truth)."""
     keys = ["scenario", "controller", "patient"]
     cols = ["iae_mmhg_s", "max_overshoot_pct", "time_below_hypotension_s"]
-    d = df.assign(scenario=df["scenario"].map(base_name), source=np.where(
-        df["scheduled_on_estimator"] == 1.0, "est", "oracle"))
+    d = df.assign(scenario=df["scenario"].map(base_name), source=source_of(df))
     wide = d.pivot_table(index=keys, columns="source", values=cols, aggfunc="first")
     rows = []
     for (scenario, controller), g in wide.groupby(level=[0, 1], sort=False):
-        ratio = g[("iae_mmhg_s", "est")] / g[("iae_mmhg_s", "oracle")]
-        below_o, below_e = g[("time_below_hypotension_s", "oracle")], g[("time_below_hypotension_s", "est")]
-        rows.append({
-            "scenario": scenario, "controller": controller, "n": len(g),
-            "iae_oracle": _q(g[("iae_mmhg_s", "oracle")], 50),
-            "iae_est": _q(g[("iae_mmhg_s", "est")], 50),
-            "ratio_med": _q(ratio, 50), "ratio_p90": _q(ratio, 90), "ratio_max": _q(ratio, 100),
-            "overshoot_oracle": _q(g[("max_overshoot_pct", "oracle")], 50),
-            "overshoot_est": _q(g[("max_overshoot_pct", "est")], 50),
-            "below_oracle_s": float(below_o.sum()), "below_est_s": float(below_e.sum()),
-            "runs_longer_below": int((below_e > below_o).sum()),
-            "max_longer_below_s": float(max((below_e - below_o).max(), 0.0)),
-        })
+        exact = ("iae_mmhg_s", "exact") in g.columns and bool(g[("iae_mmhg_s", "exact")].notna().all())
+        truth = "exact" if exact else "oracle"
+        row: dict[str, Any] = {"scenario": scenario, "controller": controller, "n": len(g),
+                               "exact": exact}
+        for ref, tag in (("oracle", ""), (truth, "_truth")):
+            ratio = g[("iae_mmhg_s", "est")] / g[("iae_mmhg_s", ref)]
+            below_r, below_e = g[("time_below_hypotension_s", ref)], g[("time_below_hypotension_s", "est")]
+            row.update({
+                f"iae_oracle{tag}": _q(g[("iae_mmhg_s", ref)], 50),
+                f"ratio_med{tag}": _q(ratio, 50), f"ratio_p90{tag}": _q(ratio, 90),
+                f"ratio_max{tag}": _q(ratio, 100),
+                f"overshoot_oracle{tag}": _q(g[("max_overshoot_pct", ref)], 50),
+                f"below_oracle_s{tag}": float(below_r.sum()),
+                f"runs_longer_below{tag}": int((below_e > below_r).sum()),
+                f"max_longer_below_s{tag}": float(max((below_e - below_r).max(), 0.0)),
+            })
+        row["iae_est"] = _q(g[("iae_mmhg_s", "est")], 50)
+        row["overshoot_est"] = _q(g[("max_overshoot_pct", "est")], 50)
+        row["below_est_s"] = float(g[("time_below_hypotension_s", "est")].sum())
+        row["truth_over_oracle_med"] = _q(g[("iae_mmhg_s", truth)] / g[("iae_mmhg_s", "oracle")], 50)
+        rows.append(row)
     return rows
 
 
@@ -247,10 +285,15 @@ class Verdict:
     judged: tuple[str, ...]
 
 
-def criterion(cost: Mapping[int, Sequence[Mapping[str, Any]]]) -> Verdict | None:
+def criterion(cost: Mapping[int, Sequence[Mapping[str, Any]]], *,
+              against: str = "oracle") -> Verdict | None:
     """The best LPV (lowest mean over seeds and scenarios of the median estimate-run IAE) keeps
     its median IAE ratio within :data:`IAE_RATIO_LIMIT` and no run longer below 65 mmHg than
-    its oracle run, in every seed and scenario."""
+    its reference run, in every seed and scenario. ``against``: 'oracle' (the scenario's oracle,
+    the issue's wording) or 'truth' (the exact oracle, see :data:`EXACT_SUFFIX`)."""
+    if against not in ("oracle", "truth"):
+        raise CohortError(f"against: 'oracle' or 'truth', got {against!r}")
+    tag = "_truth" if against == "truth" else ""
     lpvs = sorted({r["controller"] for rows in cost.values() for r in rows} & set(LPV_LAWS))
     if not lpvs:
         return None
@@ -262,10 +305,11 @@ def criterion(cost: Mapping[int, Sequence[Mapping[str, Any]]]) -> Verdict | None
         for r in (r for r in rows if r["controller"] == best):
             where = f"seed {seed}, {r['scenario']}"
             judged.append(where)
-            if not r["ratio_med"] <= IAE_RATIO_LIMIT:
-                failures.append(f"{where}: median IAE ratio {r['ratio_med']:.3f}")
-            if r["runs_longer_below"]:
-                failures.append(f"{where}: {r['runs_longer_below']} runs longer below 65 mmHg")
+            if not r[f"ratio_med{tag}"] <= IAE_RATIO_LIMIT:
+                failures.append(f"{where}: median IAE ratio {r[f'ratio_med{tag}']:.3f}")
+            if r[f"runs_longer_below{tag}"]:
+                failures.append(f"{where}: {r[f'runs_longer_below{tag}']} runs longer below "
+                                f"65 mmHg (at most {r[f'max_longer_below_s{tag}']:.0f} s)")
     return Verdict(best, not failures, tuple(failures), tuple(judged))
 
 

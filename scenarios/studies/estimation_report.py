@@ -34,6 +34,7 @@ from scenarios.studies.estimation import (  # noqa: E402
     cost_rows,
     criterion,
     jump_rows,
+    source_of,
 )
 from scenarios.studies.estimation_design import DESIGN  # noqa: E402
 
@@ -89,6 +90,22 @@ def cost_md(rows: Sequence[Mapping[str, Any]]) -> list[str]:
           f"{r['runs_longer_below']} ({_f(r['max_longer_below_s'], 0)})") for r in rows])
 
 
+def truth_md(rows: Sequence[Mapping[str, Any]]) -> list[str]:
+    """The scenarios whose oracle has an error: estimate against the exact oracle (the truth)."""
+    return _table(
+        ("scenario", "controller", "n", "IAE oracle (as shipped)", "IAE exact oracle",
+         "IAE estimate", "exact / oracle med", "estimate / exact med [p90]",
+         "overshoot % exact / est", "< 65 mmHg s exact / est (total)",
+         "runs longer < 65 than exact (max extra s)"),
+        [(r["scenario"], r["controller"], str(r["n"]), _f(r["iae_oracle"], 0),
+          _f(r["iae_oracle_truth"], 0), _f(r["iae_est"], 0), _f(r["truth_over_oracle_med"], 3),
+          f"{_f(r['ratio_med_truth'], 3)} [{_f(r['ratio_p90_truth'], 3)}]",
+          f"{_f(r['overshoot_oracle_truth'])} / {_f(r['overshoot_est'])}",
+          f"{_f(r['below_oracle_s_truth'], 0)} / {_f(r['below_est_s'], 0)}",
+          f"{r['runs_longer_below_truth']} ({_f(r['max_longer_below_s_truth'], 0)})")
+         for r in rows if r["exact"]])
+
+
 def jump_md(rows: Sequence[Mapping[str, Any]]) -> list[str]:
     return _table(
         ("case", "controller", "n", "true tau before -> after s (median)",
@@ -141,7 +158,7 @@ def plot_errors(df: pd.DataFrame, seed: int, path: Path,
 def plot_ratios(df: pd.DataFrame, seed: int, path: Path,
                 order: tuple[Sequence[str], Sequence[str]]) -> Path:
     """Per-patient IAE on estimates over IAE on the oracle, by scenario and controller."""
-    d = df.assign(scenario=df["scenario"].map(base_name))
+    d = df[source_of(df) != "exact"].assign(scenario=lambda x: x["scenario"].map(base_name))
     wide = d.pivot_table(index=["scenario", "controller", "patient"],
                          columns="scheduled_on_estimator", values="iae_mmhg_s", aggfunc="first")
     ratio = (wide[1.0] / wide[0.0]).rename("ratio").reset_index()
@@ -218,12 +235,31 @@ def write_report(result: StudyResult, out_dir: str | Path, command: str) -> Path
         lines.append(f"- Seed {s}{tuned}, {spec.n_patients} patients: worst cohort median error "
                      f"over scenarios and controllers K {_f(worst['K'])} %, T {_f(worst['T'])} %, "
                      f"tau {_f(worst['tau'])} s.")
-    if verdict is not None:
-        lines.append(f"- Criterion (best LPV on estimates: median IAE within "
-                     f"{(IAE_RATIO_LIMIT - 1) * 100:.0f} % of the oracle's, no run longer below 65 "
-                     f"mmHg than its oracle run), judged with `{verdict.controller}` over "
+    truth = criterion(cost, against="truth")
+    if verdict is not None and truth is not None:
+        rule = (f"median IAE within {(IAE_RATIO_LIMIT - 1) * 100:.0f} % of the reference run's, "
+                "no run longer below 65 mmHg than its reference run")
+        lines.append(f"- Criterion against the scenario's oracle (the issue's wording; {rule}), "
+                     f"judged with the best LPV on estimates, `{verdict.controller}`, over "
                      f"{len(verdict.judged)} seed/scenario pairs: "
-                     + ("**holds**." if verdict.holds else "**fails**: " + "; ".join(verdict.failures)))
+                     + ("**holds**." if verdict.holds else "**fails**: " + "; ".join(verdict.failures)
+                        + "."))
+        lines.append(f"- The same criterion against the truth (the exact oracle where the "
+                     f"scenario's oracle has an error, see below), `{truth.controller}`: "
+                     + ("**holds**." if truth.holds else "**fails**: " + "; ".join(truth.failures)
+                        + "."))
+        exact = [r for rows in cost.values() for r in rows
+                 if r["exact"] and r["controller"] == verdict.controller]
+        if exact:
+            lines.append(
+                f"- Where the scenario's oracle has an error, `{verdict.controller}` on the exact "
+                "oracle (the patient's true K, T, tau, no estimation at all) has a median IAE "
+                "ratio over the shipped oracle of "
+                + ", ".join(f"{_f(r['truth_over_oracle_med'], 3)} ({r['scenario']})" for r in exact)
+                + ", against "
+                + ", ".join(f"{_f(r['ratio_med'], 3)}" for r in exact)
+                + " on estimates: what a comparison with that oracle measures is the effect of "
+                  "its error, not the cost of estimating.")
     if result.cost_us:
         cu = result.cost_us
         lines.append("- Cost per in-process step (paper_tracking, medians): " + ", ".join(
@@ -246,6 +282,9 @@ def write_report(result: StudyResult, out_dir: str | Path, command: str) -> Path
                   "Per patient: the same controller scheduled on the estimator and on the "
                   "oracle (the scenario's scheduling: in paper_delay_underestimate the oracle "
                   "reports half the true delay).", "", *cost_md(cost[s]),
+                  "Against the truth, where the scenario's oracle has an error: the same "
+                  "patients scheduled on their true K, T and tau (the exact oracle).", "",
+                  *truth_md(cost[s]),
                   f"![ratios](figures/estimation_iae_ratio_seed{s}.png)", ""]
         plot_errors(df, s, figures / f"estimation_errors_seed{s}.png", order)
         plot_ratios(df, s, figures / f"estimation_iae_ratio_seed{s}.png", order)
