@@ -31,15 +31,17 @@ def estimated_scenario(tmp_path: Path) -> Path:
     return write_scenario(tmp_path / "ros_short_estimated.yaml", **ESTIMATED)
 
 
-def test_four_processes_match_simulate(estimated_scenario: Path, tmp_path: Path) -> None:
-    """LPV on the estimator: the same series as in-process to 1e-9 (the MAP stays in the band
-    that crosses the wire exactly), the estimate of every step in the recording."""
+@pytest.mark.parametrize("law", ["lpv", "lpv-2dof"])
+def test_four_processes_match_simulate(law: str, estimated_scenario: Path, tmp_path: Path) -> None:
+    """An LPV on the estimator: the same series as in-process to 1e-9 (the MAP stays in the band
+    that crosses the wire exactly), the estimate of every step in the recording. lpv-2dof also
+    uses the estimate's sd (its cautious delay), so its sd crosses the wire as in-process."""
     out = tmp_path / "four"
-    result = run_scenario(estimated_scenario, out, controller="lpv", timeout_s=180)
+    result = run_scenario(estimated_scenario, out, controller=law, timeout_s=180)
     assert result.ok, result.message
     assert result.node_returncodes == {PATIENT_NODE: 0, ESTIMATOR_NODE: 0, CONTROLLER_NODE: 0,
                                        RUNNER_NODE: 0}
-    reference = simulate(load_scenario(estimated_scenario), "lpv")
+    reference = simulate(load_scenario(estimated_scenario), law)
     diffs = _max_abs_diff(out, reference.records)
     worst = max(diffs, key=lambda k: diffs[k])
     assert diffs[worst] <= 1e-9, f"{worst} differs by {diffs[worst]}"
