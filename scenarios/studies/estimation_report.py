@@ -18,6 +18,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
+from matplotlib.patches import Patch  # noqa: E402
 
 from map_interfaces.estimation import EstimatorConfig  # noqa: E402
 from map_interfaces.scenario import load_scenario  # noqa: E402
@@ -157,19 +158,28 @@ def plot_errors(df: pd.DataFrame, seed: int, path: Path,
 
 def plot_ratios(df: pd.DataFrame, seed: int, path: Path,
                 order: tuple[Sequence[str], Sequence[str]]) -> Path:
-    """Per-patient IAE on estimates over IAE on the oracle, by scenario and controller."""
-    d = df[source_of(df) != "exact"].assign(scenario=lambda x: x["scenario"].map(base_name))
-    wide = d.pivot_table(index=["scenario", "controller", "patient"],
-                         columns="scheduled_on_estimator", values="iae_mmhg_s", aggfunc="first")
-    ratio = (wide[1.0] / wide[0.0]).rename("ratio").reset_index()
-    groups = [(f"{s.replace('paper_', '')}/{c}", g["ratio"].to_numpy(float))
-              for (s, c), g in sorted(ratio.groupby(["scenario", "controller"], sort=False),
-                                      key=_group_key(order))]
+    """Per-patient IAE on estimates over IAE on the oracle, by scenario and controller; where the
+    scenario's oracle has an error, a shaded box against the exact oracle (the truth) next to it."""
+    d = df.assign(scenario=df["scenario"].map(base_name), source=source_of(df))
+    wide = d.pivot_table(index=["scenario", "controller", "patient"], columns="source",
+                         values="iae_mmhg_s", aggfunc="first")
+    groups, hatched = [], []
+    for (s, c), g in sorted(wide.groupby(level=[0, 1], sort=False), key=_group_key(order)):
+        label = f"{s.replace('paper_', '')}/{c}"
+        groups.append((label, (g["est"] / g["oracle"]).to_numpy(float)))
+        if "exact" in g and g["exact"].notna().all():
+            hatched.append(len(groups))
+            groups.append((f"{label} vs exact", (g["est"] / g["exact"]).to_numpy(float)))
     fig, ax = plt.subplots(figsize=(9, 4))
     _box(ax, groups, "IAE estimate / IAE oracle [-]")
+    for i in hatched:
+        ax.axvspan(i + 0.55, i + 1.45, color="tab:green", alpha=0.12, lw=0)
     ax.axhline(1.0, color="k", lw=0.8)
     ax.axhline(IAE_RATIO_LIMIT, color="tab:red", lw=0.8, ls="--", label="criterion (1.15)")
-    ax.legend(fontsize=8)
+    handles, _ = ax.get_legend_handles_labels()
+    if hatched:
+        handles.append(Patch(color="tab:green", alpha=0.12, label="against the exact oracle (truth)"))
+    ax.legend(handles=handles, fontsize=8)
     ax.set_title(f"Closed-loop cost of scheduling on the estimator (seed {seed})")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -248,16 +258,17 @@ def write_report(result: StudyResult, out_dir: str | Path, command: str) -> Path
                      f"scenario's oracle has an error, see below), `{truth.controller}`: "
                      + ("**holds**." if truth.holds else "**fails**: " + "; ".join(truth.failures)
                         + "."))
-        exact = [r for rows in cost.values() for r in rows
+        exact = [(seed, r) for seed, rows in cost.items() for r in rows
                  if r["exact"] and r["controller"] == verdict.controller]
         if exact:
             lines.append(
                 f"- Where the scenario's oracle has an error, `{verdict.controller}` on the exact "
                 "oracle (the patient's true K, T, tau, no estimation at all) has a median IAE "
                 "ratio over the shipped oracle of "
-                + ", ".join(f"{_f(r['truth_over_oracle_med'], 3)} ({r['scenario']})" for r in exact)
+                + ", ".join(f"{_f(r['truth_over_oracle_med'], 3)} ({r['scenario']}, seed {seed})"
+                            for seed, r in exact)
                 + ", against "
-                + ", ".join(f"{_f(r['ratio_med'], 3)}" for r in exact)
+                + ", ".join(f"{_f(r['ratio_med'], 3)}" for _, r in exact)
                 + " on estimates: what a comparison with that oracle measures is the effect of "
                   "its error, not the cost of estimating.")
     if result.cost_us:
@@ -310,7 +321,8 @@ def write_report(result: StudyResult, out_dir: str | Path, command: str) -> Path
                   "the estimator.", "",
                   *accuracy_md(_ordered(accuracy_rows(result.ablation), *order),
                                ablation_label)]
-    lines += ["## Run times", "", *(f"- {k}: {v:.0f} s wall" for k, v in result.wall_s.items()), ""]
+    lines += ["## Run times", "", "Wall time of this invocation (finished runs are read back from the cohort "
+              "folder, not re-run).", "", *(f"- {k}: {v:.0f} s wall" for k, v in result.wall_s.items()), ""]
     page = out / "estimation.md"
     page.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return page
