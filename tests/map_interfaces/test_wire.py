@@ -247,7 +247,8 @@ def test_estimate_codec(ns: int, values: list[float], flags: list[bool], rejecti
     got = rc.decode_estimate(msg)
     assert got == v and rc.header_ns(msg) == ns
     assert [type(x) for x in got] == [type(x) for x in v]  # flags stay bool
-    assert got.scheduling == SchedulingParameters(v.K_mmhg_h_per_ml, v.T_s, v.tau_s)
+    assert got.scheduling == SchedulingParameters(v.K_mmhg_h_per_ml, v.T_s, v.tau_s,
+                                                  v.K_sd_mmhg_h_per_ml, v.T_sd_s, v.tau_sd_s)
 
 
 def test_estimate_with_missing_names_decodes_to_nan() -> None:
