@@ -19,6 +19,15 @@ COLORS = {"lpv": "tab:blue", "pi": "tab:red", "manual": "tab:green", "smith-pi":
           "lpv-2dof": "tab:cyan"}
 
 
+def label_color(label: str, index: int) -> str:
+    """The colour of a run labelled by its law's display name (``display_name``), else ``C<index>``."""
+    from lpv_controller_node.registry import display_name
+
+    names = sorted(((display_name(k), c) for k, c in COLORS.items()), key=lambda x: -len(x[0]))
+    return next((c for name, c in names if label == name or label.startswith(name + " ")),
+                f"C{index}")
+
+
 def _minutes(t_s: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.asarray(t_s, dtype=float) / 60.0
 
@@ -118,8 +127,7 @@ def plot_comparison(runs: Sequence[tuple[str, Series]], title: str, path: Path) 
     ref_drawn = False
     for i, (label, s) in enumerate(runs):
         t = _minutes(s["t_s"])
-        kind = label.split()[0].lower()
-        color = COLORS.get(kind, f"C{i}")
+        color = label_color(label, i)
         ax1.plot(t, s["map_true_mmhg"], color=color, lw=1.5, label=label)
         if not ref_drawn:
             ax1.step(t, s["reference_mmhg"], "k--", where="post", lw=1.2, label="reference")

@@ -180,11 +180,11 @@ def with_challenger(spec: ClaimSpec, challenger: str) -> ClaimSpec:
 def _plot_scheduling(runs: Sequence[tuple[str, Series]], title: str, path: Path) -> Path:
     import matplotlib.pyplot as plt
 
-    from scenarios.engine.plots import COLORS
+    from scenarios.engine.plots import label_color
 
     fig, axes = plt.subplots(3, 1, figsize=(9, 5.5), sharex=True)
     for i, (label, s) in enumerate(runs):
-        color = COLORS.get(label.split()[0].lower(), f"C{i}")
+        color = label_color(label, i)
         t = s["t_s"] / 60.0
         for ax, key, est in ((axes[0], "K_mmhg_h_per_ml", None), (axes[1], "T_s", None),
                              (axes[2], "tau_s", "tau_est_s")):
