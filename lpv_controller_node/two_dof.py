@@ -48,7 +48,7 @@ from lpv_controller_node.two_dof_design import (
     ReferencePath,
     load_two_dof_design,
 )
-from map_interfaces.errors import ControllerConfigError, check_number
+from map_interfaces.errors import ControllerConfigError
 
 
 def _clamp(value: float, rng: tuple[float, float], fallback: float) -> tuple[float, bool]:
@@ -93,12 +93,7 @@ class LPV2DOF:
                                        ("model_order", model_order),
                                        ("feedforward", feedforward),
                                        ("delay_sd_factor", delay_sd_factor)) if v is not None}
-        for key in ("model_time_constant_s", "ref_delay_factor", "ff_headroom", "delay_sd_factor"):
-            if key in overrides:
-                check_number(f"lpv-2dof.{key}", overrides[key], error=ControllerConfigError)
-        if "feedforward" in overrides and not isinstance(feedforward, bool):
-            raise ControllerConfigError(f"lpv-2dof.feedforward: true or false, got {feedforward!r}")
-        try:
+        try:  # ReferencePath checks every field
             reference = replace(design.reference, **overrides)
         except ControllerConfigError as exc:
             raise ControllerConfigError(f"lpv-2dof.{exc}") from None
@@ -118,7 +113,7 @@ class LPV2DOF:
         self.band_index = 0
         self.r_m_mmhg = math.nan        # reference model state (deviation)
         self.r_f_mmhg = math.nan        # first lag of the order-2 model
-        self.last_ff_ml_per_h = 0.0
+        self.model_ff_ml_per_h = 0.0   # the reference model's input (its slew memory)
         self.last_y_m_mmhg = 0.0
         self._model_t_s: list[float] = []
         self._model_mmhg: list[float] = []
@@ -204,9 +199,8 @@ class LPV2DOF:
         if not math.isfinite(self.r_m_mmhg):
             self.r_m_mmhg = self.r_f_mmhg = r
         rm = self.r_m_mmhg
-        v_ff, rm_next = self._feedforward(r, K, T, h, self.last_ff_ml_per_h)
-        if not self.reference.feedforward:
-            v_ff = 0.0
+        v_model, rm_next = self._feedforward(r, K, T, h, self.model_ff_ml_per_h)
+        v_ff = v_model if self.reference.feedforward else 0.0  # the model moves either way
         if self._model_t_s and inp.t_s <= self._model_t_s[-1]:
             self._model_t_s.pop(), self._model_mmhg.pop()
         self._model_t_s.append(inp.t_s)
@@ -226,7 +220,7 @@ class LPV2DOF:
         self.x_e_mmhg_s = conditional_integration(self.x_e_mmhg_s, y_m - y, h, sat, 1.0,
                                                   self.config.anti_windup)
         self.r_m_mmhg = rm_next
-        self.last_ff_ml_per_h, self.last_y_m_mmhg = v_ff, y_m
+        self.model_ff_ml_per_h, self.last_y_m_mmhg = v_model, y_m
         return LawOutput(delivered, u_a_ml_per_h=requested, x_e_mmhg_s=x_e_used,
                          scheduling_clamped=clamped)
 

@@ -48,8 +48,7 @@ DEFAULT_TWO_DOF_DESIGN_PATH = Path(__file__).resolve().parent / "data" / "lpv_2d
 
 def _num(name: str, value: Any, lo: float | None = None, hi: float | None = None,
          lo_open: bool = False) -> float:
-    check_number(name, value, lo=lo, hi=hi, lo_open=lo_open, error=ControllerConfigError)
-    return float(value)
+    return check_number(name, value, lo=lo, hi=hi, lo_open=lo_open, error=ControllerConfigError)
 
 
 def _interval(name: str, value: Any, lo: float | None = None) -> tuple[float, float]:
@@ -133,6 +132,9 @@ class ReferencePath:
         if self.model_order not in (1, 2):
             raise ControllerConfigError(
                 f"reference.model_order: 1 or 2, got {self.model_order!r}")
+        if not isinstance(self.feedforward, bool):
+            raise ControllerConfigError(
+                f"reference.feedforward: true or false, got {self.feedforward!r}")
 
 
 @dataclass(frozen=True)

@@ -76,6 +76,21 @@ def test_feedforward_makes_the_delay_free_plant_follow_the_reference_model(
     assert x == pytest.approx(10.0, abs=0.05)
 
 
+def test_without_feedforward_the_reference_model_still_follows_its_own_slew_limited_input(
+        tmp_path: Path) -> None:
+    """feedforward=False removes v_ff from the command only: the reference model keeps moving as
+    the nominal response to its own (slew-limited) input, so it reaches r as with feedforward."""
+    path = str(write_design(tmp_path / "d.json", [(0.0, 70.0, -0.05, 1e-3)], slew=2.0))
+    with_ff, without = LPV2DOF(ControllerConfig(), path), LPV2DOF(ControllerConfig(), path,
+                                                                  feedforward=False)
+    for k in range(900):
+        r = 70.0 if k < 10 else 80.0
+        for law in (with_ff, without):
+            law.step(law_input(float(k), 70.0, r, 0.5, 250.0, 0.0, 0.0))
+        assert without.r_m_mmhg == with_ff.r_m_mmhg
+    assert without.r_m_mmhg == pytest.approx(10.0, abs=0.05)
+
+
 @pytest.mark.parametrize(("tau_s", "tau_sd_s", "delay_s"), [
     (10.0, 0.0, 10.0),    # exact scheduling (the oracle): tau_hat
     (10.0, 5.0, 20.0),    # tau_hat + 2 sd
