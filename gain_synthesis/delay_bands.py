@@ -85,7 +85,6 @@ def band_specs(bounds: DerivedBounds, plan: BandPlan, weights: Weights | list[We
     tau_max = bounds.tau_range_s[1]
     th1 = (1.0 / T_range_s[1], 1.0 / T_range_s[0])
     th1_rate = bounds.dT_dt_max_s_per_s / T_range_s[0] ** 2
-    r_lo, r_hi = bounds.dln_theta2_dt_range_per_s
     g2_rate = math.inf  # rise rate of the G2 term [s/s] (finite only with a slew limit)
     nu = None           # |tau'| bound of the true delay (None: unknown -> F = 2 single channel)
     if plan.slew_ml_per_h_per_s is not None:
@@ -100,7 +99,7 @@ def band_specs(bounds: DerivedBounds, plan: BandPlan, weights: Weights | list[We
         b = e[i + 1]
         d_hi = _d_hi(min(plan.c_hi * b, tau_max), Ws, rate, g2_rate, h, tau_max)
         tau_lo = max(0.0, plan.c_lo * a - min(Ws, g2_rate * d_hi))
-        rho = (math.exp(min(r_lo, 0.0) * d_hi), math.exp(max(r_hi, 0.0) * d_hi))
+        rho = bounds.theta2_ratio_range(d_hi)
         out.append(BandSpec(name=f"band{i}", tau_hat_range_s=(a, b),
                             tau_range_s=(tau_lo, d_hi - h), rho_range=rho,
                             theta1_range_per_s=th1, theta1_rate_per_s2=th1_rate,

@@ -41,6 +41,7 @@ Scheduling ratio theta2 = K / T: d ln theta2 / dt = K'/K - T'/T, in
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import asdict, dataclass
 
@@ -95,6 +96,7 @@ def _zoh_sum(g: np.ndarray, dt_s: float, h_s: float) -> np.ndarray:
     return h_s * np.max(np.sum(a, axis=0), axis=0)
 
 
+@functools.cache  # ~2 s, and the same for every delay scale and slew limit
 def impulse_norms(points_per_axis: int = 11, t_end_s: float = 400.0, dt_s: float = 0.01,
                   h_s: float = 1.0) -> ImpulseNorms:
     """L1 / sup norms of the tau-law impulse responses, maximized over a Table I grid
