@@ -21,7 +21,6 @@ from __future__ import annotations
 import itertools
 import math
 import time
-import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -34,8 +33,6 @@ from gain_synthesis.lmi import fill_lower
 from gain_synthesis.model import Scaling, delay_rate_factor
 from gain_synthesis.problem import Theorem2Problem
 from gain_synthesis.sampled_loop_lmi import LoopData, N, assemble_numpy, lmi_t2_blocks
-
-warnings.filterwarnings("ignore", message="Solution may be inaccurate")
 
 #: gamma^2 = GAMMA2_SCALE * g, g the solver's variable (the sampled-loop gammas are O(10-1000)).
 GAMMA2_SCALE = 1.0e2

@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -146,6 +147,7 @@ def run_two_dof_synthesis(settings: TwoDofSettings | None = None, *, margins: bo
     s = settings or TwoDofSettings()
     say = log or (lambda _msg: None)
     t0 = time.perf_counter()
+    warnings.filterwarnings("ignore", message="Solution may be inaccurate")  # re-checked in numpy
     bounds = derive_bounds(u_max_ml_per_h=s.u_max_ml_per_h, T0_s=s.T0_s,
                            slew_ml_per_h_per_s=s.slew_ml_per_h_per_s)
     plan = BandPlan(s.band_edges_s, c_hi=s.c_hi, delay_scale_max=max(s.c_hi, 1.0),
