@@ -42,12 +42,13 @@ def _heatmap(search: dict[str, Any], path: Path, title: str) -> None:
     plt.close(fig)
 
 
-def _g(x: Any) -> str:
+def fmt_g(x: Any, digits: int = 4, inf: str = "inf (not certified)") -> str:
+    """``x`` with ``digits`` significant digits; ``inf`` for a non-finite number, text as is."""
     try:
         v = float(x)
     except (TypeError, ValueError):
         return str(x)
-    return f"{v:.4g}" if math.isfinite(v) else "inf (not certified)"
+    return f"{v:.{digits}g}" if math.isfinite(v) else inf
 
 
 WHOLE_BOX_PATH = "lpv_controller_node/data/whole_box_gain_grid.json"
@@ -72,8 +73,9 @@ def write_report(docs: Path, gains: str | None = None, workers: int | None = Non
              f"(`{gains or 'lpv_controller_node/data/default_gain_grid.json'}`); regenerate the "
              "file with `python -m gain_synthesis synthesize --out FILE`.", "",
              f"Shipped variant: **{d['variant']}**; certificate: **{grid.certificate}**; "
-             f"gamma = **{_g(d['gamma'])}** ({d['gamma_refers_to']}).", "",
-             f"Physical lower bound sqrt(2) psi / K_min = {_g(d['gamma_lower_bound_sqrt2_psi_over_Kmin'])}.",
+             f"gamma = **{fmt_g(d['gamma'])}** ({d['gamma_refers_to']}).", "",
+             "Physical lower bound sqrt(2) psi / K_min = "
+             f"{fmt_g(d['gamma_lower_bound_sqrt2_psi_over_Kmin'])}.",
              "", "## gamma per variant", "",
              "| variant | best (lambda2 s, lambda3) | gamma design gains | gamma shipped gains "
              "| shipped gains on fine grid | paper (10.45, -0.55) on search grid "
@@ -83,10 +85,10 @@ def write_report(docs: Path, gains: str | None = None, workers: int | None = Non
         des = e.get("design", {})
         sg = e.get("shipped_gain_certificate", {}).get("design_points", {})
         pp = e["search"].get("paper_point") or {}
-        lines.append(f"| {name} | ({_g(des.get('lambda2_s'))}, {_g(des.get('lambda3'))}) | "
-                     f"{_g(des.get('gamma_certified'))} | {_g(sg.get('gamma'))} | "
+        lines.append(f"| {name} | ({fmt_g(des.get('lambda2_s'))}, {fmt_g(des.get('lambda3'))}) | "
+                     f"{fmt_g(des.get('gamma_certified'))} | {fmt_g(sg.get('gamma'))} | "
                      f"{e.get('shipped_gain_certificate', {}).get('fine_grid', {}).get('outcome')} | "
-                     f"{_g(pp.get('gamma'))} | "
+                     f"{fmt_g(pp.get('gamma'))} | "
                      f"{e['paper_lambdas_on_design_grid']['outcome']} |")
         png = fig_dir / f"synthesis_lambda_{name}.png"
         _heatmap(e["search"], png, f"{name}: certified gamma over (lambda2, lambda3)")
@@ -99,10 +101,10 @@ def write_report(docs: Path, gains: str | None = None, workers: int | None = Non
     wb = _load_whole_box(whole_box)
     lines += ["", "## Certificates and where they hold", "",
               f"Default grid (`{gains or 'default_gain_grid.json'}`, variant {d['variant']}):", "",
-              f"- method: {nr['method']} at lambdas ({_g(nr['lambda2_s'])}, {_g(nr['lambda3'])})",
+              f"- method: {nr['method']} at lambdas ({fmt_g(nr['lambda2_s'])}, {fmt_g(nr['lambda3'])})",
               f"- design points ({nr['design_points'].get('n_points')} nodes x rate vertices): "
-              f"{nr['design_points']['outcome']}, gamma {_g(nr['design_points']['gamma'])}, max LMI "
-              f"eigenvalue {_g(nr['design_points'].get('max_lmi_eig'))}",
+              f"{nr['design_points']['outcome']}, gamma {fmt_g(nr['design_points']['gamma'])}, max LMI "
+              f"eigenvalue {fmt_g(nr['design_points'].get('max_lmi_eig'))}",
               f"- fine grid ({nr['fine_grid'].get('points_per_parameter')} per parameter, "
               f"interpolated gains, same P~, S~, U functions): {nr['fine_grid'].get('outcome')}",
               "- whole box: not certified (gridded design; see the whole-box grid below).", ""]
@@ -113,7 +115,7 @@ def write_report(docs: Path, gains: str | None = None, workers: int | None = Non
         verts = ", ".join(f"({a:.4g}, {b:.4g})"
                           for a, b in tr["vertices_theta1_per_s_theta2_mmhg_h_per_ml_s"])
         lines += [f"Whole-box grid (`{whole_box}`): certificate **{wb.certificate}**, gamma "
-                  f"**{_g(wd['gamma'])}** (design gain {_g(wd['gamma_design_gains'])}).", "",
+                  f"**{fmt_g(wd['gamma'])}** (design gain {fmt_g(wd['gamma_design_gains'])}).", "",
                   f"- form: {wd['theorem']}",
                   f"- theta region: {tr['kind']} with vertices (theta1 [1/s], theta2 "
                   f"[mmHg h/(ml s)]) {verts}; "
@@ -121,13 +123,13 @@ def write_report(docs: Path, gains: str | None = None, workers: int | None = Non
                   f"\\|theta2'\\| <= {tr['rate_bounds_theta1_theta2_per_s'][1]:.3g} per s "
                   f"({tr['rate_bound_derivation']})",
                   f"- vertices: {wn['vertices']['checked_at']}: {wn['vertices']['outcome']}, gamma "
-                  f"{_g(wn['vertices'].get('gamma'))}, max LMI eigenvalue "
-                  f"{_g(wn['vertices'].get('max_lmi_eig'))}; by convexity this covers the whole "
+                  f"{fmt_g(wn['vertices'].get('gamma'))}, max LMI eigenvalue "
+                  f"{fmt_g(wn['vertices'].get('max_lmi_eig'))}; by convexity this covers the whole "
                   "(K, T) box, all rates within the bounds and all delays in [0, 70] s",
                   f"- interior spot check: {wn['interior_spot_check']['outcome']} at "
                   f"{wn['interior_spot_check'].get('n_points')} random admissible points (max LMI "
-                  f"eigenvalue {_g(wn['interior_spot_check'].get('max_lmi_eig'))})",
-                  f"- lambdas ({_g(wd['lambda2_s'])}, {_g(wd['lambda3'])}); shipped gain "
+                  f"eigenvalue {fmt_g(wn['interior_spot_check'].get('max_lmi_eig'))})",
+                  f"- lambdas ({fmt_g(wd['lambda2_s'])}, {fmt_g(wd['lambda3'])}); shipped gain "
                   f"{[round(x, 5) for x in wd['implementation']['shipped_gain']]} (constant on "
                   f"the box, quasi-static k_u = 0; design gain "
                   f"{[round(x, 1) for x in wd['implementation']['design_gain']]})", ""]
@@ -143,9 +145,9 @@ def write_report(docs: Path, gains: str | None = None, workers: int | None = Non
     for name, ver in [("default", v)] + ([("whole box", wb.verification)] if wb else []):
         c = ver["closed_loop"]
         lines.append(f"| {name} | {c['points']} | {c['continuous_stable']} "
-                     f"({_g(c['worst_rightmost_root_per_s'])}) | {c['sampled_stable']} "
-                     f"({_g(c['worst_sampled_spectral_radius'])}) | {_g(c['max_frozen_hinf'])} | "
-                     f"{_g(c['gamma_certified'])} (below: {c['hinf_below_gamma']}) |")
+                     f"({fmt_g(c['worst_rightmost_root_per_s'])}) | {c['sampled_stable']} "
+                     f"({fmt_g(c['worst_sampled_spectral_radius'])}) | {fmt_g(c['max_frozen_hinf'])} | "
+                     f"{fmt_g(c['gamma_certified'])} (below: {c['hinf_below_gamma']}) |")
     lines += [""]
     lines += _simulation_sections(grid, wb, n_patients)
     lines += ["## Theorem 1 in form (9)", "",
@@ -195,7 +197,7 @@ def _simulation_sections(grid: Any, wb: Any, n_patients: int) -> list[str]:
     runs.append(("PI baseline", tracking_metrics("pi")))
     for name, m in runs:
         lines.append(f"| {name} | {m.iae_mmhg_s:.0f} | "
-                     f"{', '.join(_g(s) for s in m.settling_times_s)} | "
+                     f"{', '.join(fmt_g(s) for s in m.settling_times_s)} | "
                      f"{m.time_in_band_fraction:.3f} |")
     rb = grid.design["rate_bounds"]
     bounds = (float(rb["K_mmhg_h_per_ml_per_s"]), float(rb["T_s_per_s"]),

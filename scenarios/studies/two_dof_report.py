@@ -10,7 +10,6 @@ and judges issue 10's "Done when" criteria with the cohort's Wilson intervals.
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -23,6 +22,7 @@ from lpv_controller_node.two_dof_design import DEFAULT_TWO_DOF_DESIGN_PATH, load
 from map_interfaces.scenario import load_scenario
 from scenarios.engine.closed_loop import simulate
 from scenarios.studies.cohort import DEFAULT_SCENARIOS, patient_scenario
+from scenarios.studies.synthesis_report import fmt_g
 from scenarios.studies.two_dof_coverage import run_coverage
 
 STATIC_PART = "synthesis_lpv_2dof.md"
@@ -30,11 +30,7 @@ NEW, BASE, PAPER = "lpv-2dof", "pi", "lpv"
 
 
 def _g(x: Any, digits: int = 4) -> str:
-    try:
-        v = float(x)
-    except (TypeError, ValueError):
-        return str(x)
-    return f"{v:.{digits}g}" if math.isfinite(v) else "inf"
+    return fmt_g(x, digits, inf="inf")
 
 
 def _iv(a: Sequence[float]) -> str:
@@ -87,9 +83,9 @@ def coverage_sections(n_patients: int, seed: int) -> list[str]:
              "| scenario | runs fully covered | samples outside (delay / rho / 1/T) | worst delay "
              "excess [s] | rho visited | highest band |", "|---|---|---|---|---|---|"]
     for name in DEFAULT_SCENARIOS:
-        cov = []
+        cov, base = [], load_scenario(name)
         for i in range(n_patients):
-            sc = patient_scenario(load_scenario(name), i, seed)
+            sc = patient_scenario(base, i, seed)
             cov.append(run_coverage(simulate(sc, NEW).records, sample_period_s=sc.control_period_s))
         lines.append(
             f"| {name} | {sum(c.covered for c in cov)}/{len(cov)} | "
