@@ -51,7 +51,7 @@ from lpv_controller_node.two_dof_design import (
 from map_interfaces.errors import ControllerConfigError
 
 
-def _clamp(value: float, rng: tuple[float, float], fallback: float) -> tuple[float, bool]:
+def clamp_scheduling(value: float, rng: tuple[float, float], fallback: float) -> tuple[float, bool]:
     """``value`` clamped to ``rng`` (``fallback`` if non-finite) and whether it moved."""
     if not math.isfinite(value):
         return fallback, True
@@ -121,9 +121,9 @@ class LPV2DOF:
     # --- scheduling -------------------------------------------------------------------------
     def _schedule(self, inp: LawInput) -> tuple[float, float, float, bool]:
         s = self.design.scheduling
-        K, cK = _clamp(inp.K_mmhg_h_per_ml, s.K_range_mmhg_h_per_ml, s.K_range_mmhg_h_per_ml[0])
-        T, cT = _clamp(inp.T_s, s.T_range_s, s.T_range_s[0])
-        tau, ct = _clamp(inp.tau_s, s.tau_range_s, s.tau_range_s[1])
+        K, cK = clamp_scheduling(inp.K_mmhg_h_per_ml, s.K_range_mmhg_h_per_ml, s.K_range_mmhg_h_per_ml[0])
+        T, cT = clamp_scheduling(inp.T_s, s.T_range_s, s.T_range_s[0])
+        tau, ct = clamp_scheduling(inp.tau_s, s.tau_range_s, s.tau_range_s[1])
         return K, T, tau, cK or cT or ct
 
     def band_of(self, tau_hat_s: float) -> int:

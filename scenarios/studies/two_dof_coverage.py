@@ -16,14 +16,13 @@ plant-inverse gain scaling leaves K only in rho.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from lpv_controller_node.law import ControllerConfig
-from lpv_controller_node.two_dof import LPV2DOF
+from lpv_controller_node.two_dof import LPV2DOF, clamp_scheduling
 from scenarios.engine.closed_loop import StepRecord
 
 
@@ -51,9 +50,7 @@ def band_sequence(tau_estimates_s: Sequence[float], law: LPV2DOF) -> np.ndarray:
     out = []
     law.band_index = 0
     for tau in tau_estimates_s:
-        t = s.tau_range_s[1] if not math.isfinite(tau) else min(max(tau, s.tau_range_s[0]),
-                                                                 s.tau_range_s[1])
-        law.band_index = law.band_of(t)
+        law.band_index = law.band_of(clamp_scheduling(tau, s.tau_range_s, s.tau_range_s[1])[0])
         out.append(law.band_index)
     return np.asarray(out, dtype=int)
 
