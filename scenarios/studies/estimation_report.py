@@ -79,16 +79,22 @@ def accuracy_md(rows: Sequence[Mapping[str, Any]], label: Any = base_name) -> li
          for r in rows])
 
 
+def _against(r: Mapping[str, Any], tag: str) -> list[str]:
+    """The estimate runs against the reference runs (``tag`` '' oracle, '_truth' exact oracle):
+    IAE ratio, overshoot, time below 65 mmHg, runs longer below."""
+    return [f"{_f(r[f'ratio_med{tag}'], 3)} [{_f(r[f'ratio_p90{tag}'], 3)}]",
+            f"{_f(r[f'overshoot_oracle{tag}'])} / {_f(r['overshoot_est'])}",
+            f"{_f(r[f'below_oracle_s{tag}'], 0)} / {_f(r['below_est_s'], 0)}",
+            f"{r[f'runs_longer_below{tag}']} ({_f(r[f'max_longer_below_s{tag}'], 0)})"]
+
+
 def cost_md(rows: Sequence[Mapping[str, Any]]) -> list[str]:
     return _table(
         ("scenario", "controller", "n", "IAE oracle", "IAE estimate", "IAE ratio med [p90]",
          "overshoot % oracle / est", "< 65 mmHg s oracle / est (total)",
          "runs longer < 65 (max extra s)"),
         [(r["scenario"], r["controller"], str(r["n"]), _f(r["iae_oracle"], 0),
-          _f(r["iae_est"], 0), f"{_f(r['ratio_med'], 3)} [{_f(r['ratio_p90'], 3)}]",
-          f"{_f(r['overshoot_oracle'])} / {_f(r['overshoot_est'])}",
-          f"{_f(r['below_oracle_s'], 0)} / {_f(r['below_est_s'], 0)}",
-          f"{r['runs_longer_below']} ({_f(r['max_longer_below_s'], 0)})") for r in rows])
+          _f(r["iae_est"], 0), *_against(r, "")) for r in rows])
 
 
 def truth_md(rows: Sequence[Mapping[str, Any]]) -> list[str]:
@@ -100,11 +106,7 @@ def truth_md(rows: Sequence[Mapping[str, Any]]) -> list[str]:
          "runs longer < 65 than exact (max extra s)"),
         [(r["scenario"], r["controller"], str(r["n"]), _f(r["iae_oracle"], 0),
           _f(r["iae_oracle_truth"], 0), _f(r["iae_est"], 0), _f(r["truth_over_oracle_med"], 3),
-          f"{_f(r['ratio_med_truth'], 3)} [{_f(r['ratio_p90_truth'], 3)}]",
-          f"{_f(r['overshoot_oracle_truth'])} / {_f(r['overshoot_est'])}",
-          f"{_f(r['below_oracle_s_truth'], 0)} / {_f(r['below_est_s'], 0)}",
-          f"{r['runs_longer_below_truth']} ({_f(r['max_longer_below_s_truth'], 0)})")
-         for r in rows if r["exact"]])
+          *_against(r, "_truth")) for r in rows if r["exact"]])
 
 
 def jump_md(rows: Sequence[Mapping[str, Any]]) -> list[str]:
