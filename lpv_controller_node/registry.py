@@ -176,9 +176,14 @@ def params_for(spec: str, law_params: dict[str, dict[str, Any]]) -> dict[str, An
     return {}
 
 
+#: The shipped design file a built-in reads by default (the LPV's gain grid is fingerprinted
+#: by the cohort itself, scenarios.studies.cohort.grid_fingerprint).
+DESIGN_FILES = {"lpv-2dof": "lpv_2dof_design.json"}
+
+
 def fingerprint(spec: str) -> str:
-    """SHA-256 of the source file of a law, and for a built-in also of the shipped design files
-    (``lpv_controller_node/data``): a cohort re-runs a patient when the law's code or its shipped
+    """SHA-256 of the source file of a law, and for a built-in also of the shipped design file it
+    reads (:data:`DESIGN_FILES`): a cohort re-runs a patient when the law's code or its shipped
     design changed ('' when the source cannot be found)."""
     factory, _ = resolve(spec)
     try:
@@ -188,9 +193,8 @@ def fingerprint(spec: str) -> str:
         digest = hashlib.sha256(Path(source).read_bytes())
     except (OSError, TypeError):
         return ""
-    if spec in BUILTIN:
-        for path in sorted((Path(__file__).parent / "data").glob("*")):
-            digest.update(path.name.encode() + path.read_bytes())
+    if spec in DESIGN_FILES:
+        digest.update((Path(__file__).parent / "data" / DESIGN_FILES[spec]).read_bytes())
     return digest.hexdigest()
 
 

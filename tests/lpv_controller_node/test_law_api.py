@@ -146,7 +146,15 @@ def test_built_in_laws_have_a_code_fingerprint() -> None:
     prints = {name: fingerprint(name) for name in ("lpv", "smith-pi", "lpv-2dof")}
     assert all(len(v) == 64 for v in prints.values()), prints
     assert len(set(prints.values())) == 3  # control.py, smith.py, two_dof.py
-    assert fingerprint("lpv") == fingerprint("pi")  # same module, same shipped data
+    assert fingerprint("lpv") == fingerprint("pi")  # same module (control.py)
+    import hashlib
+
+    pkg = ROOT / "lpv_controller_node"
+    # the PI reads no design file: its source alone (a new gain grid must not re-run PI cohorts)
+    assert fingerprint("pi") == hashlib.sha256((pkg / "control.py").read_bytes()).hexdigest()
+    assert fingerprint("lpv-2dof") == hashlib.sha256(
+        (pkg / "two_dof.py").read_bytes() + (pkg / "data" / "lpv_2dof_design.json").read_bytes()
+    ).hexdigest()
 
 
 @pytest.mark.parametrize("source", ["oracle", "estimator"])
