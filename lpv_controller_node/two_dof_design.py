@@ -70,13 +70,6 @@ class BandCertificate:
     theta1_range_per_s: tuple[float, float]  # 1/T [1/s]
     gamma: float                            # L2 gain bound w -> z [-]
 
-    def contains(self, d_s: float, rho: float, theta1_per_s: float, tol: float = 1e-9) -> bool:
-        """Is the point (total delay, drift ratio, 1/T) inside the certified region?"""
-        return (self.d_range_s[0] - tol <= d_s <= self.d_range_s[1] + tol
-                and self.rho_range[0] - tol <= rho <= self.rho_range[1] + tol
-                and self.theta1_range_per_s[0] - tol <= theta1_per_s
-                <= self.theta1_range_per_s[1] + tol)
-
     @classmethod
     def from_dict(cls, name: str, d: dict[str, Any]) -> BandCertificate:
         gamma = d.get("gamma", math.inf)
@@ -146,10 +139,10 @@ class Scheduling:
     slowest band). The K range is the derived box, so K is never clamped for a Table-I patient.
     """
 
-    K_range_mmhg_h_per_ml: tuple[float, float] = (0.043, 1.0)
-    T_range_s: tuple[float, float] = (100.0, 400.0)
-    tau_range_s: tuple[float, float] = (0.0, 70.0)
-    hysteresis_s: float = 4.92
+    K_range_mmhg_h_per_ml: tuple[float, float]  # from the design file (derived box)
+    T_range_s: tuple[float, float]
+    tau_range_s: tuple[float, float]
+    hysteresis_s: float
 
 
 @dataclass(frozen=True)
