@@ -10,7 +10,8 @@ from setuptools import setup
 
 _EXECUTABLES = {
     "map_patient_node": ("map_patient_node",),
-    "lpv_controller_node": ("lpv_controller_node", "scheduling_estimator_node"),
+    "lpv_controller_node": ("lpv_controller_node",),
+    "scheduling_estimator": ("scheduling_estimator_node",),
     "scenarios": ("scenario_runner_node",),
 }
 

@@ -8,11 +8,11 @@ Per variant (DESIGN.md section 4, issue 4):
 3. design gains K = Y U^-1 at the nodes (scaled back to physical units, x_e in mmHg s);
 4. implementation gains: the LMI puts a large negative gain on the filter state u (filter pole
    near -Omega |k_u|), which the 1 s sampled controller cannot realize. The shipped gain is the
-   quasi-static equivalent with k_u = 0 (:func:`gain_synthesis.shipping.implementation_gain`);
+   quasi-static equivalent with k_u = 0 (:func:`gain_synthesis.gain_file.implementation_gain`);
 5. certificate of the *shipped* gains: LMI (19) with Y := K U (Theorem 1 with the closed loop
    substituted and the slack structure of Theorem 2), numpy re-checked at the design points and
    again on a fine grid with the multilinearly interpolated gains the controller uses;
-6. closed-loop verification (:func:`gain_synthesis.shipping.closed_loop_checks`) and the file.
+6. closed-loop verification (:func:`gain_synthesis.gain_file.closed_loop_checks`) and the file.
 """
 
 from __future__ import annotations
@@ -30,19 +30,7 @@ import numpy as np
 
 from gain_synthesis.certify import Certificate, not_certified
 from gain_synthesis.config import SynthesisConfig, parse_config
-from gain_synthesis.gridded import (
-    GriddedProblem,
-    Rho,
-    Theorem2Setup,
-    VariableValues,
-    Variant,
-    certify_on_grid,
-)
-from gain_synthesis.model import gain_from_physical, gain_to_physical
-from gain_synthesis.paramdep import eval_param, make_grid
-from gain_synthesis.problem import SolveOutcome
-from gain_synthesis.search import PAPER_LAMBDAS, SearchResult, lambda_search
-from gain_synthesis.shipping import (
+from gain_synthesis.gain_file import (
     IMPLEMENTATION_RULE,
     box_record,
     build_gain_grid,
@@ -55,6 +43,18 @@ from gain_synthesis.shipping import (
     implementation_gain,
     provenance,
 )
+from gain_synthesis.gridded import (
+    GriddedProblem,
+    Rho,
+    Theorem2Setup,
+    VariableValues,
+    Variant,
+    certify_on_grid,
+)
+from gain_synthesis.model import gain_from_physical, gain_to_physical
+from gain_synthesis.paramdep import eval_param, make_grid
+from gain_synthesis.problem import SolveOutcome
+from gain_synthesis.search import PAPER_LAMBDAS, SearchResult, lambda_search
 from lpv_controller_node.gain_grid import GainGrid
 
 

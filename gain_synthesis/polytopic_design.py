@@ -5,7 +5,7 @@ Steps:
 1. (lambda2, lambda3) compass search (:func:`gain_synthesis.search.compass_search`) of the
    polytopic LMI (19) with one constant gain (Y, U constant; P~ affine in theta);
 2. design gain K = Y U^-1 and its quasi-static implementation gain (k_u = 0, see
-   :func:`gain_synthesis.shipping.implementation_gain`) if ``reduce_filter_gain``;
+   :func:`gain_synthesis.gain_file.implementation_gain`) if ``reduce_filter_gain``;
 3. certificate of the *shipped* gain: the same polytopic LMI with Y := K U, re-searched over the
    lambdas, numpy-checked at all (theta vertex, rate vertex) pairs, which covers the whole box by
    convexity, and spot-checked at random admissible interior points (K, T, K', T');
@@ -28,20 +28,7 @@ import numpy as np
 
 from gain_synthesis.certify import Certificate
 from gain_synthesis.config import SynthesisConfig
-from gain_synthesis.gridded import Theorem2Setup, Variant
-from gain_synthesis.model import gain_from_physical, gain_to_physical
-from gain_synthesis.polytopic import (
-    PolytopicProblem,
-    PolyValues,
-    ThetaRegion,
-    certify_on_vertices,
-    check_points,
-    random_interior_pairs,
-    theta_region,
-)
-from gain_synthesis.problem import SolveOutcome
-from gain_synthesis.search import CompassResult, Task, compass_search, lambda_axes
-from gain_synthesis.shipping import (
+from gain_synthesis.gain_file import (
     IMPLEMENTATION_RULE,
     box_record,
     build_gain_grid,
@@ -55,6 +42,19 @@ from gain_synthesis.shipping import (
     implementation_gain,
     provenance,
 )
+from gain_synthesis.gridded import Theorem2Setup, Variant
+from gain_synthesis.model import gain_from_physical, gain_to_physical
+from gain_synthesis.polytopic import (
+    PolytopicProblem,
+    PolyValues,
+    ThetaRegion,
+    certify_on_vertices,
+    check_points,
+    random_interior_pairs,
+    theta_region,
+)
+from gain_synthesis.problem import SolveOutcome
+from gain_synthesis.search import CompassResult, Task, compass_search, lambda_axes
 from lpv_controller_node.gain_grid import GainGrid
 from map_interfaces.errors import GainGridError
 

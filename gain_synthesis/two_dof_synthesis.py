@@ -39,7 +39,7 @@ from gain_synthesis.band_design import (
 )
 from gain_synthesis.delay_bands import BandPlan, band_specs, hysteresis_s
 from gain_synthesis.derived_bounds import derive_bounds
-from gain_synthesis.shipping import software_versions
+from gain_synthesis.gain_file import software_versions
 from gain_synthesis.verify import rightmost_root, sampled_spectral_radius
 from lpv_controller_node.two_dof_design import FILE_KIND, SCHEMA_VERSION
 

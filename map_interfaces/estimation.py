@@ -1,6 +1,6 @@
 """Settings of the scheduling estimator: the one place its defaults and checks are written (pure).
 
-The estimator (:mod:`lpv_controller_node.estimation`) estimates rho = (K, T, tau) of plant (22)
+The estimator (:mod:`scheduling_estimator`) estimates rho = (K, T, tau) of plant (22)
 from what a bedside system sees, the measured MAP and the rate the pump delivered. A scenario
 selects it with ``scheduling.source: estimator`` and may override any field below in
 ``scheduling.estimator`` (:class:`map_interfaces.scenario.SchedulingSpec`), so the scenario file

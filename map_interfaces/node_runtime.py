@@ -2,8 +2,8 @@
 
 :func:`run_node` is the one ``main`` of the node executables (patient, controller, runner, fault
 agent): rclpy's own signal handlers are off; SIGINT, SIGTERM and SIGHUP, and the end of the
-launcher that started the node (its lifeline, :mod:`map_interfaces.lifecycle`), raise
-:class:`~map_interfaces.lifecycle.Stopped` in the loop so that a node can still publish and flush
+launcher that started the node (its lifeline, :mod:`map_interfaces.stopping`), raise
+:class:`~map_interfaces.stopping.Stopped` in the loop so that a node can still publish and flush
 (``on_interrupt``) before shutting down; a configuration error
 (:class:`map_interfaces.errors.MapTestbedConfigError`) prints one line and exits 2.
 """
@@ -17,7 +17,7 @@ from collections.abc import Callable, Sequence
 from typing import Any, Protocol
 
 from map_interfaces.errors import MapTestbedConfigError
-from map_interfaces.lifecycle import (
+from map_interfaces.stopping import (
     Stopped,
     ignore_stop_signals,
     install_stop_handlers,
@@ -74,7 +74,7 @@ def run_node(factory: Callable[[], Any], args: list[str] | None = None, *, name:
     Exit codes: ``body``'s (0 done, 1 failed), 2 configuration error, ``128 + signal`` when
     stopped (130 SIGINT, 143 SIGTERM or a lost launcher, 129 SIGHUP; ``on_interrupt(node, stop)``
     may flush and choose the code), also when the stop surfaced re-wrapped by C++
-    (:func:`~map_interfaces.lifecycle.stop_behind`). Any other exception calls
+    (:func:`~map_interfaces.stopping.stop_behind`). Any other exception calls
     ``on_crash(node, exc)`` (flush, mark the result incomplete) and propagates (traceback, 1).
     """
     from rclpy.executors import ExternalShutdownException

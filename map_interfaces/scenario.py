@@ -164,7 +164,7 @@ class SchedulingSpec(_Model):
 
     ``oracle`` (default): the patient's true values with the ``estimation`` error and any
     ``scheduling_bias`` fault (the paper's assumption). ``estimator``: the scheduling estimator
-    (lpv_controller_node.estimation) fed with the measured MAP and the delivered rate only; the
+    (scheduling_estimator) fed with the measured MAP and the delivered rate only; the
     ``estimation`` error and scheduling faults then act on the patient's ``scheduling`` topic
     only. ``estimator`` overrides fields of :class:`map_interfaces.estimation.EstimatorConfig`
     (validated here, errors name the field).

@@ -13,7 +13,7 @@ Pure core (never imports ``rclpy``). Equation numbers refer to the paper (Sectio
 Numerics. Within one :meth:`Patient.advance` the pump rate is constant, so the K law is updated
 exactly (exponential), the infused integral exactly (linear) and the tau law exactly (zero-order
 hold of its controllable realization, matrix exponential cached per substep length). The plant is
-integrated over substeps of at most ``max_substep_s`` (:func:`map_patient_node.history.plant_substep`):
+integrated over substeps of at most ``max_substep_s`` (:func:`map_patient_node.plant.plant_substep`):
 K and T are interpolated linearly between the exact substep end values; tau is the cubic Hermite
 interpolant of its exact end values and slopes (smooth inside a substep, since pump steps only
 occur at substep ends), the substep is split where ``t - tau(t)`` turns back (tau' = 1), and the
@@ -36,7 +36,7 @@ from map_interfaces.errors import PatientConfigError, check_number
 from map_interfaces.scenario import PatientSpec
 from map_interfaces.values import SchedulingParameters
 from map_patient_node.coefficients import PatientCoefficients
-from map_patient_node.history import PumpHistory, plant_substep
+from map_patient_node.plant import PumpHistory, plant_substep
 
 SECONDS_PER_HOUR = 3600.0
 

@@ -17,8 +17,8 @@ from tqdm import tqdm
 
 from lpv_controller_node.registry import canonical
 from map_interfaces.errors import MapTestbedConfigError
-from map_interfaces.lifecycle import Stopped, stop_signals_raise
 from map_interfaces.scenario import Scenario, load_scenario
+from map_interfaces.stopping import Stopped, stop_signals_raise
 from scenarios.engine.law_options import (
     add_law_arguments,
     add_scheduling_argument,

@@ -14,6 +14,7 @@
   <exec_depend>map_interfaces</exec_depend>
   <exec_depend>map_patient_node</exec_depend>
   <exec_depend>lpv_controller_node</exec_depend>
+  <exec_depend>scheduling_estimator</exec_depend>
   <export>
     <build_type>ament_python</build_type>
   </export>

@@ -88,10 +88,10 @@ def test_patient_and_controller_nodes_in_one_process(context: Any, tmp_path: Pat
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
 
-    from lpv_controller_node.estimator_node import EstimatorNode
     from lpv_controller_node.node import ControllerNode
     from map_patient_node.node import PatientNode
     from scenarios.engine.closed_loop import simulate
+    from scheduling_estimator.node import EstimatorNode
 
     path = tmp_path / "composed.yaml"
     path.write_text(yaml.safe_dump({**SCENARIO, "scheduling": {"source": source}}),

@@ -17,8 +17,10 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("map_interfaces", "map_patient_node", "lpv_controller_node", "gain_synthesis",
-            "scenarios")
+PACKAGES = ("map_interfaces", "map_patient_node", "lpv_controller_node", "scheduling_estimator",
+            "gain_synthesis", "scenarios")
+#: one ROS package per process: each holds its pure core and its ``node`` module
+NODE_PACKAGES = {"map_patient_node", "lpv_controller_node", "scheduling_estimator"}
 CONTRACT_ROS = {"map_interfaces.wire", "map_interfaces.node_runtime", "map_interfaces.params"}
 #: the controller's file formats gain_synthesis writes (the paper's gain grid, the lpv-2dof design)
 DESIGN_FILE_FORMATS = {"lpv_controller_node.gain_grid", "lpv_controller_node.two_dof_design"}
@@ -29,10 +31,8 @@ def floor(module: str) -> str:
     pkg = module.split(".")[0]
     if pkg == "map_interfaces":
         return "contract-ros" if module in CONTRACT_ROS else "contract"
-    if pkg in ("map_patient_node", "lpv_controller_node"):
-        leaf = module.rsplit(".", 1)[-1]  # node.py, estimator_node.py: one process each
-        return "node" if leaf == "node" or leaf.endswith("_node") and module.count(".") == 1 \
-            else "core"
+    if pkg in NODE_PACKAGES:
+        return "node" if module == f"{pkg}.node" else "core"  # node.py: the process's adapter
     if pkg == "gain_synthesis":
         return "core"
     for sub in ("engine", "ros", "studies"):
@@ -48,9 +48,9 @@ def violation(src: str, dst: str) -> str | None:
         return f"{floor(src)} module imports the {floor(dst)} floor above it"
     if floor(src) == "contract" and floor(dst) != "contract":
         return "the rclpy-free contract imports something else"
-    nodes = {"map_patient_node", "lpv_controller_node"}
+    nodes = NODE_PACKAGES
     if s_pkg in nodes and d_pkg in nodes and s_pkg != d_pkg:
-        return "one node package imports the other"
+        return "one node package imports another"
     if s_pkg == "gain_synthesis" and d_pkg == "lpv_controller_node" \
             and dst not in DESIGN_FILE_FORMATS:
         return "gain_synthesis may use only the design-file formats of the controller"
@@ -121,5 +121,5 @@ def test_every_module_has_a_floor() -> None:
     assert {floor(m) for m in known_modules()} <= set(FLOORS)
     assert floor("scenarios.engine.closed_loop") == "engine"
     assert floor("map_interfaces.wire") == "contract-ros"
-    assert floor("lpv_controller_node.estimator_node") == "node"
-    assert floor("lpv_controller_node.estimation.estimator") == "core"
+    assert floor("scheduling_estimator.node") == "node"
+    assert floor("scheduling_estimator.estimator") == "core"

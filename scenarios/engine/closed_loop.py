@@ -6,7 +6,7 @@ nodes call the same side functions in their processes, so the two paths cannot d
 1. :func:`map_patient_node.step.observe` - measurement, scheduling estimate, delivered sample;
    with ``scheduling.source: estimator`` the scheduling estimator then takes the delivered sample
    and the rate delivered over ``[t_{k-1}, t_k)``
-   (:meth:`lpv_controller_node.estimation.estimator.SchedulingEstimator.update`) and its
+   (:meth:`scheduling_estimator.estimator.SchedulingEstimator.update`) and its
    estimate schedules the controller;
 2. :func:`lpv_controller_node.step.control` - the controller's rate for ``[t_k, t_k + h)``;
 3. :func:`map_patient_node.step.deliver` - the pump delivers it and the patient integrates.
@@ -17,17 +17,17 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
-from lpv_controller_node.estimation.estimator import SchedulingEstimator, build_estimator
 from lpv_controller_node.gain_grid import GainGrid
 from lpv_controller_node.law import Controller, ControlOutput
 from lpv_controller_node.step import build_controller, control, drain_alarms
 from map_interfaces.errors import ControlLawError
-from map_interfaces.lifecycle import Stopped
 from map_interfaces.scenario import Scenario
+from map_interfaces.stopping import Stopped
 from map_interfaces.values import SchedulingEstimate, SchedulingParameters
 from map_patient_node.faults import FaultInjector
 from map_patient_node.patient import Measurement, Patient
 from map_patient_node.step import build_faults, build_patient, deliver, observe
+from scheduling_estimator.estimator import SchedulingEstimator, build_estimator
 
 
 @dataclass(frozen=True)
@@ -154,7 +154,7 @@ def simulate(scenario: Scenario, controller_kind: str, *, gain_grid: GainGrid | 
 
     ``on_record`` sees every row as it is produced (the result writer streams rows to disk, so an
     interrupted run keeps what it computed); a stop signal
-    (:class:`map_interfaces.lifecycle.Stopped`, or a plain ``KeyboardInterrupt``) ends the run
+    (:class:`map_interfaces.stopping.Stopped`, or a plain ``KeyboardInterrupt``) ends the run
     early and the result is marked incomplete with the signal's name.
     """
     patient = build_patient(scenario)

@@ -12,11 +12,11 @@ never share one) and ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``. The nodes are 
 their output goes to ``OUT/logs/<node>.log``. :meth:`Harness.close` (also on exceptions and on
 test failure, via ``with``) stops every child - SIGINT, then SIGTERM, then SIGKILL - and removes
 the Fast DDS shared-memory segments the dead processes left behind. Every child also holds the
-read end of the harness's lifeline (:class:`map_interfaces.lifecycle.Lifeline`): if this process
+read end of the harness's lifeline (:class:`map_interfaces.stopping.Lifeline`): if this process
 dies without closing (SIGKILL), the children see it end and stop, marking the folder incomplete.
 
 A scenario scheduled on the estimator (``scheduling.source: estimator``) adds the fourth node,
-:mod:`lpv_controller_node.estimator_node`, started, watched and stopped like the other three.
+:mod:`scheduling_estimator.node`, started, watched and stopped like the other three.
 
 Process-level faults (``controller_restart``, ``intruder_publisher``): the harness starts a
 further process, :mod:`scenarios.ros.fault_agent`, which follows ``/clock``, kills the controller or
@@ -40,7 +40,6 @@ from typing import IO, Any
 import yaml
 
 from map_interfaces import params as ros_params
-from map_interfaces.lifecycle import Lifeline, Stopped, stop_signals_ignored, stop_signals_raise
 from map_interfaces.names import (
     CONTROLLER_NODE,
     ESTIMATOR_NODE,
@@ -50,11 +49,12 @@ from map_interfaces.names import (
     RUNNER_NODE,
 )
 from map_interfaces.scenario import Scenario, load_scenario, resolve_scenario_path
+from map_interfaces.stopping import Lifeline, Stopped, stop_signals_ignored, stop_signals_raise
 from scenarios.ros.processes import DomainLock, clean_fastdds_shm
 
 MODULES = {PATIENT_NODE: "map_patient_node.node", CONTROLLER_NODE: "lpv_controller_node.node",
            RUNNER_NODE: "scenarios.ros.runner_node", FAULT_AGENT_NODE: "scenarios.ros.fault_agent",
-           ESTIMATOR_NODE: "lpv_controller_node.estimator_node"}
+           ESTIMATOR_NODE: "scheduling_estimator.node"}
 _SCENARIO_PARAMS = {PATIENT_NODE: ros_params.PATIENT_PARAMS,
                     CONTROLLER_NODE: ros_params.CONTROLLER_PARAMS,
                     RUNNER_NODE: ros_params.RUNNER_PARAMS,

@@ -24,12 +24,12 @@ from sensor_msgs.msg import JointState
 
 from map_interfaces import names as n
 from map_interfaces import wire as w
-from map_interfaces.lifecycle import Stopped, stop_signals_ignored
 from map_interfaces.messages import STATE_WAITING, RunnerInfo, StepCommand
 from map_interfaces.node_runtime import missing_writers, run_node
 from map_interfaces.params import RUNNER_PARAMS, declare, declare_scenario
 from map_interfaces.scenario import Scenario
 from map_interfaces.stamps import period_ns
+from map_interfaces.stopping import Stopped, stop_signals_ignored
 from scenarios.ros.live import open_live
 from scenarios.ros.lockstep import (
     ANSWERS,

@@ -34,7 +34,6 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from lpv_controller_node.estimation.estimator import source_fingerprint
 from lpv_controller_node.gain_grid import GainGrid, load_gain_grid
 from lpv_controller_node.registry import DEFAULT_CONTROLLERS, fingerprint, resolve, slug
 from lpv_controller_node.step import gain_grid_path
@@ -45,6 +44,7 @@ from scenarios.engine.closed_loop import simulate
 from scenarios.engine.law_options import with_law_params
 from scenarios.engine.metrics import compute_metrics, delay_jump_metrics, estimation_metrics
 from scenarios.studies.envelope import DesignEnvelope, design_envelope, exposure_flags
+from scheduling_estimator.estimator import source_fingerprint
 
 RECORD_SCHEMA = 1
 DEFAULT_SCENARIOS = ("paper_tracking", "paper_disturbance_noise", "paper_delay_underestimate")

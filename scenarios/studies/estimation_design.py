@@ -7,7 +7,7 @@ DESIGN = """\
 ## What the estimator sees and what it returns
 
 A bedside system sees the measured MAP and what the pump delivered; the paper assumes K, T and tau
-measured. The estimator (`lpv_controller_node.estimation`) takes, once per control period h, the
+measured. The estimator (`scheduling_estimator`) takes, once per control period h, the
 MAP sample the monitor delivers at t_k (after any sensor fault, with its acquisition stamp) and
 the rate the pump delivered over [t_{k-1}, t_k). It returns K, T, tau projected onto the
 controller's box (flagged when projected), their standard deviations, the K-T covariance, the

@@ -7,10 +7,10 @@ import warnings
 import pytest
 
 from gain_synthesis.config import load_config
+from gain_synthesis.gain_file import implementation_gain
 from gain_synthesis.gridded import Variant
 from gain_synthesis.gridded_design import bisect_fixed_gamma, solve_design
 from gain_synthesis.model import physical_gamma_lower_bound
-from gain_synthesis.shipping import implementation_gain
 from gain_synthesis.verify import closed_loop, hinf_frozen, rightmost_root, sampled_spectral_radius
 
 warnings.filterwarnings("ignore", message="Solution may be inaccurate")

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from gain_synthesis.config import parse_config
+from gain_synthesis.gain_file import implementation_gain
 from gain_synthesis.gridded import Variant
 from gain_synthesis.gridded_design import solve_design
-from gain_synthesis.shipping import implementation_gain
 from gain_synthesis.verify import sampled_spectral_radius
 from lpv_controller_node.gain_grid import load_gain_grid
 

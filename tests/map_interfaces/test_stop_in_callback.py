@@ -10,8 +10,8 @@ from typing import Any
 
 import pytest
 
-from map_interfaces.lifecycle import Stopped, install_stop_handlers, stop_behind
 from map_interfaces.node_runtime import run_node
+from map_interfaces.stopping import Stopped, install_stop_handlers, stop_behind
 
 
 @pytest.fixture

@@ -17,7 +17,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[3]
 NODES = {"map_patient_node": "map_patient_node", "lpv_controller_node": "lpv_controller_node",
-         "scenarios": "scenario_runner_node"}
+         "scheduling_estimator": "scheduling_estimator_node", "scenarios": "scenario_runner_node"}
 
 pytestmark = pytest.mark.ros
 
@@ -62,10 +62,8 @@ def test_ros2_run_lookup_finds_the_executables(tmp_path: Path,
     res = subprocess.run([found["map_patient_node"], "--ros-args"], env=ros_env,
                          capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and "scenario_file" in res.stderr
-    # the fourth node, beside the controller in its package
-    estimator = prefix / "lib" / "lpv_controller_node" / "scheduling_estimator_node"
-    assert os.access(estimator, os.X_OK), estimator
-    res = subprocess.run([str(estimator), "--ros-args"], env=ros_env, capture_output=True,
-                         text=True, timeout=60)
+    # the fourth node, in its own package
+    res = subprocess.run([found["scheduling_estimator"], "--ros-args"], env=ros_env,
+                         capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and "scheduling_estimator_node: error" in res.stderr
 

@@ -19,8 +19,8 @@ from scenarios.engine.results import read_manifest, read_timeseries
 from scenarios.ros.harness import Harness, run_scenario
 from scenarios.ros.recording import read_messages
 from tests.scenarios.ros.conftest import write_scenario
-from tests.scenarios.ros.test_lifecycle import processes_of, wait_gone, wait_rows
 from tests.scenarios.ros.test_run import _max_abs_diff
+from tests.scenarios.ros.test_stopping import processes_of, wait_gone, wait_rows
 
 pytestmark = pytest.mark.ros
 ESTIMATED = {"scheduling": {"source": "estimator"}}

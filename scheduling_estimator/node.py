@@ -1,6 +1,6 @@
 """ROS 2 adapter of the scheduling estimator: ``scheduling_estimator_node`` (the fourth process).
 
-Thin over :class:`lpv_controller_node.estimation.estimator.SchedulingEstimator`. It subscribes
+Thin over :class:`scheduling_estimator.estimator.SchedulingEstimator`. It subscribes
 only to what a bedside system sees: ``map`` (the monitor's sample with its acquisition stamp)
 and ``pump/status`` (the rate the pump delivered). Per step ``k``, when it holds the sample
 delivered at ``t_k`` and, after the first step, the pump's report of step ``k - 1`` (the rate
@@ -23,7 +23,6 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import FluidPressure, JointState
 
-from lpv_controller_node.estimation.estimator import SchedulingEstimator, estimator_config
 from map_interfaces import names as n
 from map_interfaces import wire as w
 from map_interfaces.messages import STATE_READY, STATE_WAITING_FOR_PEERS, EstimatorInfo
@@ -31,6 +30,7 @@ from map_interfaces.node_runtime import missing_writers, run_node, runner_left
 from map_interfaces.params import ESTIMATOR_PARAMS, declare, declare_scenario, reject_changes
 from map_interfaces.stamp_buffer import StampBuffer
 from map_interfaces.stamps import period_ns, stamp_to_s
+from scheduling_estimator.estimator import SchedulingEstimator, estimator_config
 
 
 class EstimatorNode(Node):

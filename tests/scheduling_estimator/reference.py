@@ -1,6 +1,6 @@
 """Independent numpy transcription of the scheduling estimator (test reference only).
 
-The product runs one implementation, the numba kernel of ``lpv_controller_node.estimation``.
+The product runs one implementation, the numba kernel of ``scheduling_estimator``.
 This file is the vectorised numpy form of the same equations, written first (research branch
 ``estimator``, commit 3b5f569), against which the estimator was designed and tuned; the tests
 check that the compiled kernel reproduces it to ~1e-12 on recorded runs. Equations and their
@@ -13,9 +13,9 @@ import math
 
 import numpy as np
 
-from lpv_controller_node.estimation.estimator import SchedulingEstimator
 from map_interfaces.estimation import EstimatorConfig
 from map_interfaces.values import SchedulingEstimate
+from scheduling_estimator.estimator import SchedulingEstimator
 
 SECONDS_PER_HOUR = 3600.0
 IX, ID, IA, IB = 0, 1, 2, 3
@@ -483,7 +483,7 @@ _COUNTS = ("_k", "_k_started", "_head", "_since_move", "_n_noise", "_repeats", "
 
 def copy_state(reference: ReferenceEstimator, est: SchedulingEstimator) -> None:
     """Put the reference's state into a ``SchedulingEstimator`` (its kernel's arrays)."""
-    from lpv_controller_node.estimation import kernel as k
+    from scheduling_estimator import kernel as k
 
     est._z[:] = reference._z
     est._P[:] = reference._P

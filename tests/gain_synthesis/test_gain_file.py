@@ -9,14 +9,14 @@ import numpy as np
 
 from gain_synthesis.certify import Certificate, CertOutcome
 from gain_synthesis.config import load_config
-from gain_synthesis.gridded import Variant
-from gain_synthesis.shipping import (
+from gain_synthesis.gain_file import (
     certificate_summary,
     constant_gains,
     finite_or_str,
     implementation_gain,
     provenance,
 )
+from gain_synthesis.gridded import Variant
 from lpv_controller_node.gain_grid import load_gain_grid
 
 DATA = Path(__file__).resolve().parents[2] / "lpv_controller_node/data"

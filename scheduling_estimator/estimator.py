@@ -2,7 +2,7 @@
 
 It sees what a bedside system sees: the measured MAP [mmHg] with its stamp, and the rate the pump
 delivered [ml/h]. Per delay hypothesis an extended Kalman filter on (x, d, alpha, beta) of model
-(E1) (:mod:`lpv_controller_node.estimation.kernel`), a bank of hypotheses on a delay grid whose
+(E1) (:mod:`scheduling_estimator.kernel`), a bank of hypotheses on a delay grid whose
 posterior follows a drug-driven Markov chain with IMM mixing, mean drifts from the parameter laws
 (24a-c) at the Table I midpoints, a two-mode disturbance detector, a model-free noise estimate,
 and sample checks (non-finite, implausible, stale, frozen, gated). docs/estimation.md explains
@@ -66,7 +66,7 @@ class SchedulingEstimator:
     """
 
     def __init__(self, config: EstimatorConfig | None = None) -> None:
-        from lpv_controller_node.estimation import kernel  # numba only where an estimator runs
+        from scheduling_estimator import kernel  # numba only where an estimator runs
 
         self._kernel = kernel
         self.config = c = config or EstimatorConfig()
@@ -113,7 +113,7 @@ class SchedulingEstimator:
     @staticmethod
     def _constants(c: EstimatorConfig, buf_len: int) -> np.ndarray:
         """The kernel's float constants (``kernel.C_*``) from the configuration."""
-        from lpv_controller_node.estimation import kernel as k
+        from scheduling_estimator import kernel as k
 
         h = c.sample_period_s
         cf = np.zeros(k.N_CF)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from map_patient_node.history import PumpHistory
+from map_patient_node.plant import PumpHistory
 
 
 def test_lookup_right_continuous_and_zero_before() -> None:

@@ -17,13 +17,13 @@ import sys
 import numpy as np
 import pytest
 
-from lpv_controller_node.estimation.estimator import SchedulingEstimator
 from map_interfaces.estimation import EstimatorConfig
 from map_interfaces.scenario import load_scenario
 from map_interfaces.values import SchedulingEstimate
 from scenarios.engine.closed_loop import simulate
 from scenarios.studies.cohort import patient_scenario
-from tests.lpv_controller_node.estimation.reference import ReferenceEstimator, copy_state
+from scheduling_estimator.estimator import SchedulingEstimator
+from tests.scheduling_estimator.reference import ReferenceEstimator, copy_state
 
 #: No parameter laws: the plant's K, T, tau are constant (the estimator's drift priors off).
 CONSTANT = EstimatorConfig(T_rise_s_per_ml=0.0, K_rate_sensitivity_h_per_ml=0.0,
@@ -247,8 +247,8 @@ def test_kernel_follows_the_reference_over_a_noise_free_run() -> None:
 
 
 _CACHE_PROBE = """
-from lpv_controller_node.estimation import kernel
-from lpv_controller_node.estimation.estimator import SchedulingEstimator
+from scheduling_estimator import kernel
+from scheduling_estimator.estimator import SchedulingEstimator
 SchedulingEstimator().update(0.0, 70.0, None)
 print(sum(kernel.update.stats.cache_hits.values()), sum(kernel.update.stats.cache_misses.values()))
 """

@@ -1,6 +1,6 @@
 """The estimator's per-period kernel, compiled with numba (pure: numpy, numba; no rclpy).
 
-One call of :func:`update` is one period of :class:`lpv_controller_node.estimation.estimator.
+One call of :func:`update` is one period of :class:`scheduling_estimator.estimator.
 SchedulingEstimator`: the time update of every delay hypothesis, the sample checks, the
 measurement update with the bank likelihood and the disturbance mode, and the output moments.
 Everything lives in preallocated arrays owned by the estimator (hypotheses last):
@@ -21,7 +21,7 @@ Model (E1), per hypothesis tau_j = (n_j + f_j) h, over one period with the rate 
     d_k = d_{k-1} + v_k,   y_k - MAP_b = x_k + d_k + n_k,   alpha = 1 - exp(-h/T), beta = K alpha
 
 The equations, their reasons and the tuning are in docs/estimation.md;
-``tests/lpv_controller_node/estimation/reference.py`` is an independent numpy transcription the
+``tests/scheduling_estimator/reference.py`` is an independent numpy transcription the
 kernel is checked against. Compiled with ``cache=True`` (next to this file in ``__pycache__``, or in
 numba's user cache when that is not writable), so processes and Dask workers load the machine
 code instead of compiling it again. No fastmath: the same inputs give the same bits.
