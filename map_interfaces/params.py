@@ -62,10 +62,10 @@ DESCRIPTIONS: dict[str, str] = {
     "patient.coefficients.b_tau1_s": "Table I: b_tau1 of the delay law (24c) [s].",
     "noise.intensity_mmhg2_s": "Measurement-noise intensity; sigma = sqrt(intensity / h) "
                                "[mmHg^2 s].",
-    "estimation.K_scale": "Scheduling estimate K_hat = K_scale * K [-].",
-    "estimation.T_scale": "Scheduling estimate T_hat = T_scale * T [-].",
-    "estimation.tau_scale": "Scheduling estimate tau_hat = tau_scale * tau + bias [-].",
-    "estimation.tau_bias_s": "Scheduling estimate bias on tau [s].",
+    "oracle_error.K_scale": "Scheduling estimate K_hat = K_scale * K [-].",
+    "oracle_error.T_scale": "Scheduling estimate T_hat = T_scale * T [-].",
+    "oracle_error.tau_scale": "Scheduling estimate tau_hat = tau_scale * tau + bias [-].",
+    "oracle_error.tau_bias_s": "Scheduling estimate bias on tau [s].",
     "controller.gain_grid": "Gain-grid JSON file for the LPV law; '' = the shipped default grid.",
     "controller.anti_windup": "Conditional integration of x_e while the pump saturates [bool].",
     "controller.limits.max_rate_ml_per_h": "Pump upper rate limit [ml/h].",
@@ -77,8 +77,8 @@ PATIENT_PARAMS: tuple[ScenarioParam, ...] = tuple(ScenarioParam(p) for p in (
     "patient.baseline_map_mmhg", "patient.T0_s", "patient.delay_scale",
     # every Table I coefficient of the schema, by its schema name
     *(f"patient.coefficients.{name}" for name in CoefficientsSpec.model_fields),
-    "noise.intensity_mmhg2_s", "estimation.K_scale",
-    "estimation.T_scale", "estimation.tau_scale", "estimation.tau_bias_s"))
+    "noise.intensity_mmhg2_s", "oracle_error.K_scale",
+    "oracle_error.T_scale", "oracle_error.tau_scale", "oracle_error.tau_bias_s"))
 
 CONTROLLER_PARAMS: tuple[ScenarioParam, ...] = (
     ScenarioParam("control_period_s"),

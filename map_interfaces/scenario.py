@@ -2,7 +2,7 @@
 
 A scenario fixes everything a run needs: duration, control period, seed, the patient (fixed
 coefficients or a cohort draw), the reference MAP profile, output disturbances, measurement noise,
-scheduling-estimation error, faults, the pump's policy and the controller settings. Every process
+the oracle's scheduling error, faults, the pump's policy and the controller settings. Every process
 reads it (each node takes ``scenario_file``), so it belongs to the contract. Reference and
 disturbance shapes are **defaults** of this project: the paper gives no numbers for them
 (DESIGN.md section 7).
@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import importlib.util
 import math
+import warnings
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -28,6 +29,8 @@ from map_interfaces.estimation import EstimatorConfig
 from map_interfaces.paper import TABLE_I_NOMINAL
 
 SCHEMA_VERSION = 1
+#: Sections renamed since schema 1 shipped: old name -> new name (the old one is still read).
+RENAMED_SECTIONS = {"estimation": "oracle_error"}
 
 
 def shipped_scenario_dirs() -> tuple[Path, ...]:
@@ -150,8 +153,13 @@ class NoiseSpec(_Model):
     intensity_mmhg2_s: NonNeg = 0.0
 
 
-class EstimationSpec(_Model):
-    """Scheduling estimate sent to the controller: ``rho_hat = scale * rho + bias``."""
+class OracleErrorSpec(_Model):
+    """A deliberate error of the oracle's scheduling values: ``rho_hat = scale * rho + bias``.
+
+    The oracle (``scheduling.source: oracle``) tells the controller the patient's true K, T and
+    tau; this section distorts them (``paper_delay_underestimate``: ``tau_scale: 0.5``). It does
+    not configure the scheduling estimator (that is ``scheduling.estimator``).
+    """
 
     K_scale: Positive = 1.0
     T_scale: Positive = 1.0
@@ -162,10 +170,10 @@ class EstimationSpec(_Model):
 class SchedulingSpec(_Model):
     """Where the controller's scheduling parameters come from.
 
-    ``oracle`` (default): the patient's true values with the ``estimation`` error and any
+    ``oracle`` (default): the patient's true values with the ``oracle_error`` and any
     ``scheduling_bias`` fault (the paper's assumption). ``estimator``: the scheduling estimator
     (scheduling_estimator) fed with the measured MAP and the delivered rate only; the
-    ``estimation`` error and scheduling faults then act on the patient's ``scheduling`` topic
+    ``oracle_error`` and scheduling faults then act on the patient's ``scheduling`` topic
     only. ``estimator`` overrides fields of :class:`map_interfaces.estimation.EstimatorConfig`
     (validated here, errors name the field).
     """
@@ -349,7 +357,7 @@ class Scenario(_Model):
     reference: list[ReferencePoint] = Field(min_length=1)
     disturbances: list[Disturbance] = []
     noise: NoiseSpec = NoiseSpec()
-    estimation: EstimationSpec = EstimationSpec()
+    oracle_error: OracleErrorSpec = OracleErrorSpec()
     scheduling: SchedulingSpec = SchedulingSpec()
     #: Control laws to run (lpv_controller_node.registry): built-in names, registered names,
     #: ``package.module:ClassName`` or ``path/to/file.py:ClassName``.
@@ -361,6 +369,22 @@ class Scenario(_Model):
     pump: PumpSpec = PumpSpec()
     target_band_mmhg: Positive = 5.0
     hypotension_threshold_mmhg: Positive = 65.0
+
+    @model_validator(mode="before")
+    @classmethod
+    def _renamed_sections(cls, data: Any) -> Any:
+        """Accept the old name of a renamed section, with a one-line deprecation message."""
+        if isinstance(data, dict):
+            for old, new in RENAMED_SECTIONS.items():
+                if old not in data:
+                    continue
+                if new in data:
+                    raise ValueError(f"'{old}' is the deprecated name of '{new}': give only "
+                                     f"'{new}'")
+                warnings.warn(f"scenario field '{old}' is deprecated: rename it to '{new}' "
+                              "(same fields)", FutureWarning, stacklevel=2)
+                data = {(new if k == old else k): v for k, v in data.items()}
+        return data
 
     @field_validator("reference")
     @classmethod

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from map_interfaces.scenario import EstimationSpec, Scenario
+from map_interfaces.scenario import OracleErrorSpec, Scenario
 from map_interfaces.values import SchedulingParameters
 from map_patient_node.coefficients import (
     PatientCoefficients,
@@ -88,12 +88,12 @@ def build_faults(scenario: Scenario, *, skip_process_level: bool = False) -> Fau
     return FaultInjector(faults, scenario.control_period_s) if faults else None
 
 
-def estimate_scheduling(meas: Measurement, estimation: EstimationSpec) -> SchedulingParameters:
-    """Scheduling estimate ``rho_hat`` the controller receives (true values by default)."""
+def oracle_scheduling(meas: Measurement, error: OracleErrorSpec) -> SchedulingParameters:
+    """The oracle's scheduling values ``rho_hat`` (the true ones unless ``error`` distorts them)."""
     return SchedulingParameters(
-        K_mmhg_h_per_ml=meas.K_mmhg_h_per_ml * estimation.K_scale,
-        T_s=meas.T_s * estimation.T_scale,
-        tau_s=max(meas.tau_s * estimation.tau_scale + estimation.tau_bias_s, 0.0),
+        K_mmhg_h_per_ml=meas.K_mmhg_h_per_ml * error.K_scale,
+        T_s=meas.T_s * error.T_scale,
+        tau_s=max(meas.tau_s * error.tau_scale + error.tau_bias_s, 0.0),
     )
 
 
@@ -116,7 +116,7 @@ def observe(patient: Patient, scenario: Scenario, t_s: float,
             faults: FaultInjector | None = None) -> Observation:
     """Step part 1 (patient side): measurement, scheduling estimate and delivered sample."""
     meas = patient.measure(scenario.disturbance_at(t_s), scenario.control_period_s)
-    rho_hat = estimate_scheduling(meas, scenario.estimation)
+    rho_hat = oracle_scheduling(meas, scenario.oracle_error)
     if faults is None:
         return Observation(meas, rho_hat, t_s, meas.map_mmhg)
     rho_hat = faults.scheduling(t_s, rho_hat)

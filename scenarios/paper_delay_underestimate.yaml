@@ -18,6 +18,6 @@ reference:
   - {t_s: 120, map_mmhg: 80}
   - {t_s: 1500, map_mmhg: 90}
   - {t_s: 2700, map_mmhg: 85}
-estimation:
+oracle_error:         # the controller is told half the true delay (scheduling.source: oracle)
   tau_scale: 0.5
 controllers: [lpv, pi]

@@ -45,7 +45,7 @@ ANSWERS = (
 MEASURE_TOPICS = (n.MAP_TOPIC, n.SCHEDULING_TOPIC, n.TRUTH_TOPIC, n.ESTIMATE_TOPIC)
 CONTROL_TOPICS = (n.INFUSION_TOPIC, n.CONTROLLER_STATUS_TOPIC)
 #: Sections of the scenario each node owns (the effective scenario merges them).
-PATIENT_SECTIONS = ("seed", "patient", "noise", "estimation", "pump")
+PATIENT_SECTIONS = ("seed", "patient", "noise", "oracle_error", "pump")
 CONTROLLER_SECTIONS = ("controller", "scheduling")
 
 

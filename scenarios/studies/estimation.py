@@ -97,22 +97,22 @@ class StudyResult:
 
 
 def has_oracle_error(scenario: Scenario) -> bool:
-    """The scenario's oracle is not the truth (its ``estimation`` section scales or biases it)."""
-    return scenario.estimation != type(scenario.estimation)()
+    """The scenario's oracle is not the truth (its ``oracle_error`` scales or biases it)."""
+    return scenario.oracle_error != type(scenario.oracle_error)()
 
 
 def variant(base: Scenario, folder: Path, suffix: str, source: str,
             overrides: Mapping[str, Any] | None = None, *, exact: bool = False,
             **patient: Any) -> str:
     """Write ``base`` scheduled on ``source`` (estimator ``overrides``, patient fields; ``exact``:
-    without the oracle's ``estimation`` error) as ``folder/<name><suffix>.yaml``; return its path
+    without the scenario's ``oracle_error``) as ``folder/<name><suffix>.yaml``; return its path
     (a scenario spec for the cohort)."""
     data = base.model_dump(mode="json")
     data["name"] = f"{base.name}{suffix}"
     data["scheduling"] = {"source": source, "estimator": dict(overrides or {})}
     data["patient"].update(patient)
     if exact:
-        data["estimation"] = {}
+        data["oracle_error"] = {}
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"{data['name']}.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")

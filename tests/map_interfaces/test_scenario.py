@@ -89,3 +89,16 @@ def test_loader_raises_only_scenario_error(doc: object) -> None:
         parse_scenario(doc)
     except ScenarioError as err:
         assert "\n" not in str(err)
+
+
+def test_the_old_name_of_oracle_error_is_read_with_a_deprecation_message() -> None:
+    base = {"name": "x", "duration_s": 10, "reference": [{"t_s": 0, "map_mmhg": 70}]}
+    with pytest.warns(FutureWarning, match="'estimation' is deprecated: rename it to 'oracle_error'"):
+        old = parse_scenario({**base, "estimation": {"tau_scale": 0.5}})
+    assert old.oracle_error.tau_scale == 0.5
+    assert old == parse_scenario({**base, "oracle_error": {"tau_scale": 0.5}})
+    with pytest.raises(ScenarioError, match="give only 'oracle_error'"):
+        parse_scenario({**base, "estimation": {}, "oracle_error": {}})
+    with pytest.raises(ScenarioError, match="oracle_error.tau_scale"):
+        with pytest.warns(FutureWarning):
+            parse_scenario({**base, "estimation": {"tau_scale": -1}})

@@ -39,7 +39,7 @@ def test_params_file_overrides(short_scenario: Path, tmp_path: Path) -> None:
     out = tmp_path / "overrides"
     result = run_scenario(
         short_scenario, out, controller="pi", record=False, plots=False, timeout_s=120,
-        node_params={PATIENT_NODE: {"patient.T0_s": 0.0, "estimation.tau_scale": 0.5},
+        node_params={PATIENT_NODE: {"patient.T0_s": 0.0, "oracle_error.tau_scale": 0.5},
                      CONTROLLER_NODE: {"controller.limits.max_rate_ml_per_h": 15.0}})
     assert result.ok, result.message
     series = read_timeseries(out)
@@ -49,7 +49,7 @@ def test_params_file_overrides(short_scenario: Path, tmp_path: Path) -> None:
     assert series["infusion_ml_per_h"].max() == 15.0  # the limit is reached
     data = load_scenario(short_scenario).model_dump(mode="json")
     data["patient"]["T0_s"] = 0.0
-    data["estimation"]["tau_scale"] = 0.5
+    data["oracle_error"]["tau_scale"] = 0.5
     data["controller"]["limits"]["max_rate_ml_per_h"] = 15.0
     _assert_matches_simulate(out, data, "pi")
     manifest = read_manifest(out)
@@ -100,10 +100,10 @@ def test_bad_parameter_fails_at_start_naming_it(short_scenario: Path,
                                                 ros_env: dict[str, str]) -> None:
     bad = subprocess.run(
         _node_cmd("map_patient_node.node", "-p", f"scenario_file:={short_scenario}",
-                  "-p", "estimation.K_scale:=0.0"),
+                  "-p", "oracle_error.K_scale:=0.0"),
         env=ros_env, capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2
-    assert "estimation.K_scale" in bad.stderr
+    assert "oracle_error.K_scale" in bad.stderr
     missing = subprocess.run(_node_cmd("lpv_controller_node.node"), env=ros_env,
                              capture_output=True, text=True, timeout=60)
     assert missing.returncode == 2 and "scenario_file" in missing.stderr
