@@ -69,6 +69,7 @@ def _live_params(args: argparse.Namespace) -> dict[str, dict[str, Any]] | None:
         return None
     from map_interfaces.errors import MapTestbedConfigError, check_number
     from map_interfaces.names import RUNNER_NODE
+    from scenarios.ros.live import VIEWER_HINT
     from scenarios.ros.live_channels import LAYOUT_PATH
 
     check_number("--live-port", args.live_port, lo=0, hi=65535)
@@ -79,6 +80,7 @@ def _live_params(args: argparse.Namespace) -> dict[str, dict[str, Any]] | None:
              f"ws://{args.live_host}:<port in {Path(args.out) / 'logs'}/{RUNNER_NODE}.log>")
     print(f"map-testbed run: live view (view only) at {where}; Foxglove: Open connection > "
           f"Foxglove WebSocket, layout {LAYOUT_PATH}", file=sys.stderr)
+    print(f"map-testbed run: live view: {VIEWER_HINT}", file=sys.stderr)
     return {RUNNER_NODE: {"live": True, "live_host": args.live_host, "live_port": args.live_port,
                           "live_max_rate_hz": float(args.live_max_rate_hz)}}
 

@@ -2,7 +2,8 @@
 
 With the runner parameter ``live`` (``map-testbed run --live``) the runner serves, from its own
 process, a Foxglove WebSocket server (``foxglove-sdk``; Foxglove, Lichtblick or any client of the
-protocol connect to ``ws://127.0.0.1:8765``). Channels:
+protocol connect to ``ws://127.0.0.1:8765`` if they offer the subprotocol :data:`SUBPROTOCOL`, see
+:data:`VIEWER_HINT`). Channels:
 
 - every topic of the recording, under its fully qualified name, as the **same CDR bytes** the
   runner records, with the same ``ros2msg`` schema text
@@ -63,8 +64,18 @@ DEFAULT_PORT = 8765
 TIME_RATE_HZ = 10.0
 #: Wall time given to the SDK to send the last messages before the server stops [s].
 FLUSH_S = 0.2
-#: Client subprotocol of the SDK's server (the Foxglove WebSocket protocol, v1).
+#: WebSocket subprotocol a client must offer: the SDK's name of the Foxglove WebSocket protocol (v1).
+#: foxglove-sdk 0.30.3 also accepts "foxglove.sdk.v1.1" and refuses every other offer with HTTP 400.
 SUBPROTOCOL = "foxglove.sdk.v1"
+#: The protocol's older name, which this server refuses (HTTP 400): what Lichtblick 1.21.0 and older
+#: offer, and the default of the official client library (``@foxglove/ws-protocol`` 0.8.0,
+#: ``FoxgloveClient.SUPPORTED_SUBPROTOCOL``).
+LEGACY_SUBPROTOCOL = "foxglove.websocket.v1"
+#: Which viewers connect, in one line: printed by ``map-testbed run --live`` next to the address,
+#: logged by the runner next to the URL, quoted by README and docs/ros.md (a test checks).
+VIEWER_HINT = (f"viewers must offer the WebSocket subprotocol {SUBPROTOCOL} (the current Foxglove app, "
+               f"Lichtblick 1.22.0 or later); Lichtblick 1.21 and older offer only "
+               f"{LEGACY_SUBPROTOCOL} and are refused")
 
 
 def is_loopback(host: str) -> bool:
@@ -230,6 +241,7 @@ def open_live(settings: Any, scenario: Scenario, qualify: Callable[[str], str],
                     max_rate_hz=settings.live_max_rate_hz,
                     name=f"map-testbed {qualify('map').rsplit('/', 1)[0] or '/'}")
     log.info(f"live view (Foxglove WebSocket, view only): {view.url}")
+    log.info(f"live view: {VIEWER_HINT}")
     if not is_loopback(settings.live_host):
         log.warning(f"live view bound to {settings.live_host}: reachable from other machines, "
                     "without authentication (view only: no client can publish or call anything)")
