@@ -4,13 +4,15 @@ Lichtblick 1.22.0 and later offer connects, and on a real ``map-testbed run --li
 library's client decodes on ``/map`` (CDR, with the advertised ``ros2msg`` schema, as a viewer
 does) and ``/live/map`` (JSON) are the run's ``timeseries.csv``.
 
-Needs node and the client's packages: ``npm ci --prefix tests/scenarios/ros/foxglove_client``
-(``.ci/run`` does it). Without node the tests skip; with node but without the packages they fail.
+Needs node and npm; the client's packages are installed from its lock file on first use
+(``npm ci --prefix tests/scenarios/ros/foxglove_client``). Without node the tests skip, unless
+``MAP_TESTBED_REQUIRE_NODE=1`` (``.ci/run``), which makes that a failure.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -34,15 +36,24 @@ REPO = Path(__file__).resolve().parents[3]
 
 @pytest.fixture(scope="module")
 def node_client() -> list[str]:
-    """The command that runs the node client; skip without node, fail without its packages."""
-    node = shutil.which("node")
-    if node is None:
-        pytest.skip("node is not installed: the live-view conformance test runs the official "
-                    f"Foxglove client library ({LIBRARY}) under node")
+    """The command that runs the node client, its packages installed from the lock file.
+
+    Without node (or npm) the tests skip, unless ``MAP_TESTBED_REQUIRE_NODE=1`` (``.ci/run`` sets
+    it: CI must not skip them). Missing packages are installed once with ``npm ci``.
+    """
+    node, npm = shutil.which("node"), shutil.which("npm")
+    if node is None or npm is None:
+        why = ("node and npm are needed: the live-view conformance test runs the official "
+               f"Foxglove client library ({LIBRARY}) under node")
+        if os.environ.get("MAP_TESTBED_REQUIRE_NODE") == "1":
+            pytest.fail(f"{why} (MAP_TESTBED_REQUIRE_NODE=1)", pytrace=False)
+        pytest.skip(why)
     if not (CLIENT_DIR / "node_modules" / LIBRARY / "package.json").is_file():
-        pytest.fail(f"node is installed but {CLIENT_DIR / 'node_modules'} is missing: run "
-                    f"`npm ci --prefix {CLIENT_DIR.relative_to(REPO)}` (as .ci/run does)",
-                    pytrace=False)
+        res = subprocess.run([npm, "ci", "--prefix", str(CLIENT_DIR), "--no-audit", "--no-fund"],
+                             capture_output=True, text=True, timeout=600)
+        if res.returncode != 0:
+            pytest.fail(f"`npm ci --prefix {CLIENT_DIR.relative_to(REPO)}` failed: "
+                        f"{res.stderr.strip()[-300:]}", pytrace=False)
     return [node, str(CLIENT_DIR / "client.js")]
 
 
