@@ -90,3 +90,12 @@ def _is_numpy_real(value: Any) -> bool:
 
 class ControlLawError(RuntimeError):
     """A control law raised while running; the message names the law, the time and the error."""
+
+
+class MalformedMessageError(ValueError):
+    """A received message does not decode (a value of the wrong type, an unknown enum member).
+
+    Raised by the decoders of :mod:`map_interfaces.wire`; ``str(err)`` is one line naming the
+    payload field and the text that travelled. A ``ValueError``, as the plain ``float()`` /
+    ``int()`` failures the decoders raised before it.
+    """

@@ -25,9 +25,15 @@ Stamps are integer nanoseconds (:mod:`map_interfaces.stamps`). Content types and
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import math
-from collections.abc import Mapping, Sequence
-from typing import Any
+import types
+import typing
+from collections.abc import Callable, Collection, Mapping, Sequence
+from dataclasses import dataclass
+from enum import Enum
+from typing import Any, TypeVar
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -36,6 +42,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import FluidPressure, JointState
 
 from map_interfaces import names
+from map_interfaces.errors import MalformedMessageError
 from map_interfaces.messages import (
     COMMAND_TIMEOUT_NAMES,
     ESTIMATE_FLAGS,
@@ -68,6 +75,8 @@ from map_interfaces.values import (
     SchedulingEstimate,
     SchedulingParameters,
 )
+
+P = TypeVar("P")
 
 # --------------------------------------------------------------------------------------------
 # QoS: one profile per kind of topic (docs/ros.md explains each choice).
@@ -213,8 +222,110 @@ def parse_bool(text: str) -> bool:
     return text.strip().lower() in ("true", "1", "yes")
 
 
-def _float(values: Mapping[str, str], key: str) -> float:
-    return float(values.get(key, "nan"))
+# --------------------------------------------------------------------------------------------
+# DiagnosticArray payloads: one dataclass of map_interfaces.messages each, one key per field.
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _Field:
+    """How one payload field travels: its key, how its text is read, its value when absent."""
+
+    key: str
+    parse: Callable[[str], Any]
+    expected: str  # what the text must be, for the error message
+    absent: Any  # value when the key is missing; _REQUIRED: a missing key is an error
+    optional: bool
+
+
+_REQUIRED = object()
+_ABSENT_BY_TYPE: dict[type, Any] = {float: math.nan, int: 0, bool: False, str: ""}
+_PARSE_BY_TYPE: dict[type, tuple[Callable[[str], Any], str]] = {
+    float: (float, "a number"), int: (int, "an integer"), bool: (parse_bool, "a flag"),
+    str: (str, "text")}
+_LAYOUTS: dict[type, tuple[_Field, ...]] = {}
+
+
+def _payload_fields(cls: type) -> tuple[_Field, ...]:
+    """The wire layout of ``cls``, read once per class (:func:`_layout`)."""
+    layout = _LAYOUTS.get(cls)
+    if layout is None:
+        layout = _LAYOUTS[cls] = _layout(cls)
+    return layout
+
+
+def _layout(cls: type) -> tuple[_Field, ...]:
+    """The wire layout of the payload dataclass ``cls``, from its fields and annotations.
+
+    Types: ``float`` (``repr`` on the wire, absent = NaN), ``int`` (absent = 0), ``bool``
+    (``true`` / ``false``; any other text reads False), ``str`` (absent = ''), an ``Enum`` (its
+    value; absent = an error) and ``X | None`` (None = the key is left out). A field's own
+    default, when it has one, is its value when absent.
+    """
+    hints = typing.get_type_hints(cls)
+    out = []
+    for f in dataclasses.fields(cls):
+        tp, optional = hints[f.name], False
+        if isinstance(tp, types.UnionType) or typing.get_origin(tp) is typing.Union:
+            rest = [a for a in typing.get_args(tp) if a is not type(None)]
+            if len(rest) != 1 or len(typing.get_args(tp)) != 2:
+                raise TypeError(f"{cls.__name__}.{f.name}: only 'X | None' unions travel")
+            tp, optional = rest[0], True
+        if isinstance(tp, type) and issubclass(tp, Enum):
+            members = {_kv_text(m.value): m for m in tp}
+            parse: Callable[[str], Any] = functools.partial(_enum_member, members)
+            expected, absent = f"one of {', '.join(members)}", _REQUIRED
+        elif tp in _PARSE_BY_TYPE:
+            (parse, expected), absent = _PARSE_BY_TYPE[tp], _ABSENT_BY_TYPE[tp]
+        else:
+            raise TypeError(f"{cls.__name__}.{f.name}: type {tp!r} does not travel")
+        if f.default is not dataclasses.MISSING:
+            absent = f.default
+        out.append(_Field(f.name, parse, expected, None if optional else absent, optional))
+    return tuple(out)
+
+
+def _enum_member(members: Mapping[str, Enum], text: str) -> Enum:
+    try:
+        return members[text]
+    except KeyError:
+        raise ValueError(text) from None
+
+
+def payload_values(payload: Any, omit: Collection[str] = ()) -> dict[str, object]:
+    """``key -> value`` of a payload dataclass in field order (enums by value, None left out),
+    for :func:`diagnostic`; fields in ``omit`` travel elsewhere (a status message)."""
+    values: dict[str, object] = {}
+    for f in _payload_fields(type(payload)):
+        value = getattr(payload, f.key)
+        if f.key in omit or (f.optional and value is None):
+            continue
+        values[f.key] = value.value if isinstance(value, Enum) else value
+    return values
+
+
+def decode_payload(cls: type[P], values: Mapping[str, str],
+                   missing: Mapping[str, Any] | None = None) -> P:
+    """The payload dataclass ``cls`` from the key/value texts of a status.
+
+    A missing key takes the field's absent value (``missing`` overrides it per key); extra keys
+    are ignored. A text that does not read as the field's type, an unknown enum member or a
+    missing enum raise :class:`~map_interfaces.errors.MalformedMessageError` naming the field.
+    """
+    kwargs: dict[str, Any] = {}
+    for f in _payload_fields(cls):
+        text = values.get(f.key)
+        if text is None:
+            absent = missing[f.key] if missing and f.key in missing else f.absent
+            if absent is _REQUIRED:
+                raise MalformedMessageError(f"{cls.__name__}.{f.key}: missing, must be "
+                                            f"{f.expected}")
+            kwargs[f.key] = absent
+            continue
+        try:
+            kwargs[f.key] = f.parse(text)
+        except ValueError:
+            raise MalformedMessageError(f"{cls.__name__}.{f.key}: must be {f.expected}, got "
+                                        f"{text!r}") from None
+    return cls(**kwargs)
 
 
 # --------------------------------------------------------------------------------------------
@@ -356,34 +467,21 @@ PUMP_STATUS_NAME = "pump"
 
 
 def encode_controller_status(ns: int, s: ControllerStatus) -> DiagnosticArray:
-    return diagnostic(ns, names.CONTROLLER_NODE, MODE_LEVEL.get(s.mode, LEVEL_WARN), s.mode, {
-        "mode": s.mode, "rate_ml_per_h": s.rate_ml_per_h, "u_a_ml_per_h": s.u_a_ml_per_h,
-        "x_e_mmhg_s": s.x_e_mmhg_s, "saturated": s.saturated,
-        "scheduling_clamped": s.scheduling_clamped, "measurement_valid": s.measurement_valid,
-        "alarms": s.alarms, "controller": s.controller})
+    return diagnostic(ns, names.CONTROLLER_NODE, MODE_LEVEL.get(s.mode, LEVEL_WARN), s.mode,
+                      payload_values(s))
 
 
 def decode_controller_status(msg: DiagnosticArray) -> ControllerStatus:
-    v = diagnostic_values(msg)
-    return ControllerStatus(
-        mode=v.get("mode", ""), rate_ml_per_h=_float(v, "rate_ml_per_h"),
-        u_a_ml_per_h=_float(v, "u_a_ml_per_h"), x_e_mmhg_s=_float(v, "x_e_mmhg_s"),
-        saturated=parse_bool(v.get("saturated", "")),
-        scheduling_clamped=parse_bool(v.get("scheduling_clamped", "")),
-        measurement_valid=parse_bool(v.get("measurement_valid", "")),
-        alarms=v.get("alarms", ""), controller=v.get("controller", ""))
+    return decode_payload(ControllerStatus, diagnostic_values(msg))
 
 
 def encode_mode(ns: int, e: ModeEvent) -> DiagnosticArray:
-    return diagnostic(ns, names.CONTROLLER_NODE, MODE_LEVEL.get(e.mode, LEVEL_WARN), e.mode, {
-        "mode": e.mode, "reason": e.reason, "t_s": e.t_s, "previous": e.previous,
-        "controller": e.controller})
+    return diagnostic(ns, names.CONTROLLER_NODE, MODE_LEVEL.get(e.mode, LEVEL_WARN), e.mode,
+                      payload_values(e))
 
 
 def decode_mode(msg: DiagnosticArray) -> ModeEvent:
-    v = diagnostic_values(msg)
-    return ModeEvent(v.get("mode", ""), v.get("reason", ""), _float(v, "t_s"),
-                     v.get("previous", ""), v.get("controller", ""))
+    return decode_payload(ModeEvent, diagnostic_values(msg))
 
 
 def encode_operator(r: OperatorRequest) -> KeyValue:
@@ -396,80 +494,54 @@ def decode_operator(msg: KeyValue) -> OperatorRequest:
 
 
 def encode_pump_status(ns: int, p: PumpStatus) -> DiagnosticArray:
-    return diagnostic(ns, PUMP_STATUS_NAME, LEVEL_OK if not p.alarms else LEVEL_WARN, p.state, {
-        "state": p.state, "commanded_ml_per_h": p.commanded_ml_per_h,
-        "rate_ml_per_h": p.rate_ml_per_h, "delivered_ml_per_h": p.delivered_ml_per_h,
-        "alarms": p.alarms, "faults": p.faults, "stale_commands": p.stale_commands,
-        "intruder_messages": p.intruder_messages})
+    return diagnostic(ns, PUMP_STATUS_NAME, LEVEL_OK if not p.alarms else LEVEL_WARN, p.state,
+                      payload_values(p))
 
 
 def decode_pump_status(msg: DiagnosticArray) -> PumpStatus:
-    v = diagnostic_values(msg)
-    return PumpStatus(v.get("state", ""), _float(v, "commanded_ml_per_h"),
-                      _float(v, "rate_ml_per_h"), _float(v, "delivered_ml_per_h"),
-                      v.get("alarms", ""), v.get("faults", ""),
-                      int(v.get("stale_commands", "0")), int(v.get("intruder_messages", "0")))
+    return decode_payload(PumpStatus, diagnostic_values(msg))
 
 
 def encode_alarm(ns: int, a: AlarmEvent) -> DiagnosticArray:
-    """One alarm on ``alarms``: status name = kind, level from the priority (high = ERROR)."""
-    return diagnostic(ns, a.kind, PRIORITY_LEVEL.get(a.priority, LEVEL_OK), a.message, {
-        "kind": a.kind, "priority": a.priority, "t_s": a.t_s, "source": a.source})
+    """One alarm on ``alarms``: status name = kind, level from the priority (high = ERROR); the
+    text travels as the status message."""
+    return diagnostic(ns, a.kind, PRIORITY_LEVEL.get(a.priority, LEVEL_OK), a.message,
+                      payload_values(a, omit=("message",)))
 
 
 def decode_alarm(msg: DiagnosticArray) -> AlarmEvent:
-    v = diagnostic_values(msg)
-    return AlarmEvent(v.get("kind", ""), v.get("priority", ""), _float(v, "t_s"),
-                      v.get("source", ""), msg.status[0].message if msg.status else "")
+    message = msg.status[0].message if msg.status else ""
+    return decode_payload(AlarmEvent, {**diagnostic_values(msg), "message": message})
 
 
 def encode_patient_info(level: int, i: PatientInfo) -> DiagnosticArray:
-    return diagnostic(0, names.PATIENT_NODE, level, i.state, {
-        "state": i.state, "scenario_name": i.scenario_name, "seed": i.seed,
-        "control_period_s": i.control_period_s, "n_steps_done": i.n_steps_done,
-        "commander_token": i.commander_token, "scenario_json": i.scenario_json})
+    return diagnostic(0, names.PATIENT_NODE, level, i.state, payload_values(i))
 
 
 def decode_patient_info(msg: DiagnosticArray) -> PatientInfo:
-    v = diagnostic_values(msg)
-    return PatientInfo(v.get("state", ""), v.get("scenario_name", ""), int(v.get("seed", "-1")),
-                       _float(v, "control_period_s"), int(v.get("n_steps_done", "0")),
-                       v.get("commander_token", ""), v.get("scenario_json", ""))
+    return decode_payload(PatientInfo, diagnostic_values(msg), missing={"seed": -1})
 
 
 def encode_controller_info(level: int, i: ControllerInfo) -> DiagnosticArray:
-    return diagnostic(0, names.CONTROLLER_NODE, level, i.state, {
-        "state": i.state, "controller": i.controller, "scenario_name": i.scenario_name,
-        "control_period_s": i.control_period_s, "n_steps_done": i.n_steps_done,
-        "commander_token": i.commander_token, "scenario_json": i.scenario_json})
+    return diagnostic(0, names.CONTROLLER_NODE, level, i.state, payload_values(i))
 
 
 def decode_controller_info(msg: DiagnosticArray) -> ControllerInfo:
-    v = diagnostic_values(msg)
-    return ControllerInfo(v.get("state", ""), v.get("controller", ""), v.get("scenario_name", ""),
-                          _float(v, "control_period_s"), int(v.get("n_steps_done", "0")),
-                          v.get("commander_token", ""), v.get("scenario_json", ""))
+    return decode_payload(ControllerInfo, diagnostic_values(msg))
 
 
 def encode_estimator_info(level: int, i: EstimatorInfo) -> DiagnosticArray:
-    return diagnostic(0, names.ESTIMATOR_NODE, level, i.state, {
-        "state": i.state, "scenario_name": i.scenario_name,
-        "control_period_s": i.control_period_s, "n_steps_done": i.n_steps_done,
-        "scenario_json": i.scenario_json})
+    return diagnostic(0, names.ESTIMATOR_NODE, level, i.state, payload_values(i))
 
 
 def decode_estimator_info(msg: DiagnosticArray) -> EstimatorInfo:
-    v = diagnostic_values(msg)
-    return EstimatorInfo(v.get("state", ""), v.get("scenario_name", ""),
-                         _float(v, "control_period_s"), int(v.get("n_steps_done", "0")),
-                         v.get("scenario_json", ""))
+    return decode_payload(EstimatorInfo, diagnostic_values(msg))
 
 
 def encode_runner_info(ns: int, level: int, i: RunnerInfo) -> DiagnosticArray:
-    values: dict[str, object] = {"state": i.state, "scenario_name": i.scenario_name}
-    if i.n_steps_done >= 0:
-        values.update(reason=i.reason, n_steps_done=i.n_steps_done)
-    return diagnostic(ns, names.RUNNER_NODE, level, i.state, values)
+    """While waiting (``n_steps_done`` < 0) only ``state`` and ``scenario_name`` travel."""
+    omit = ("reason", "n_steps_done") if i.n_steps_done < 0 else ()
+    return diagnostic(ns, names.RUNNER_NODE, level, i.state, payload_values(i, omit=omit))
 
 
 def run_finished(msg: DiagnosticArray) -> str | None:
@@ -479,6 +551,4 @@ def run_finished(msg: DiagnosticArray) -> str | None:
 
 
 def decode_runner_info(msg: DiagnosticArray) -> RunnerInfo:
-    v = diagnostic_values(msg)
-    return RunnerInfo(v.get("state", ""), v.get("scenario_name", ""), v.get("reason", ""),
-                      int(v.get("n_steps_done", "-1")))
+    return decode_payload(RunnerInfo, diagnostic_values(msg))

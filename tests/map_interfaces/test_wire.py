@@ -3,7 +3,11 @@ the low-level conversions are exact or never raise on random and malformed input
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from dataclasses import dataclass
+from enum import Enum
+from typing import Any
 
 import pytest
 from hypothesis import given, settings
@@ -13,6 +17,7 @@ from sensor_msgs.msg import FluidPressure, JointState
 
 from map_interfaces import messages as m
 from map_interfaces import wire as rc
+from map_interfaces.errors import MalformedMessageError
 from map_interfaces.stamps import MAX_STAMP_NS, period_ns, s_to_stamp, stamp_to_s
 from map_interfaces.units import MMHG_TO_PA, pa_to_mmhg
 from map_interfaces.values import ESTIMATE_REJECTIONS, SchedulingEstimate, SchedulingParameters
@@ -268,3 +273,185 @@ def test_every_topic_has_a_type_and_qos() -> None:
 
     topics = {v for k, v in vars(names).items() if k.endswith("_TOPIC")}
     assert topics == set(rc.TOPICS)
+
+
+# --- the generic payload codec (payload_values / decode_payload) ----------------------------
+class Colour(Enum):
+    RED = "red"
+    GREEN = "green"
+
+
+class Level(Enum):
+    LOW = 1
+    HIGH = 2
+
+
+@dataclass(frozen=True)
+class Sample:
+    """Every type a DiagnosticArray payload may use."""
+
+    rate_ml_per_h: float
+    count: int
+    flag: bool
+    note: str
+    colour: Colour
+    level: Level
+    spare_s: float | None
+    tint: Colour | None
+    label: str = "default"
+
+
+def _same(a: object, b: object) -> bool:
+    """Field-wise equality with NaN equal to NaN (and the field types kept)."""
+    if type(a) is not type(b):
+        return False
+    for f in dataclasses.fields(a):  # type: ignore[arg-type]
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if type(x) is not type(y):
+            return False
+        if not (x == y or (isinstance(x, float) and math.isnan(x) and math.isnan(y))):
+            return False
+    return True
+
+
+def _through_cdr(values: dict[str, object]) -> dict[str, str]:
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    return rc.diagnostic_values(deserialize_message(serialize_message(
+        rc.diagnostic(0, "sample", 0, "", values)), DiagnosticArray))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.builds(Sample, any_float, st.integers(-2**63, 2**63 - 1), st.booleans(), text,
+                 st.sampled_from(Colour), st.sampled_from(Level), st.none() | any_float,
+                 st.none() | st.sampled_from(Colour), text))
+def test_generic_payload_round_trips_through_cdr(v: Sample) -> None:
+    values = rc.payload_values(v)
+    assert list(values) == [f.name for f in dataclasses.fields(Sample)
+                            if getattr(v, f.name) is not None]  # field order; None left out
+    got = rc.decode_payload(Sample, _through_cdr(values))
+    assert _same(got, v), (got, v)
+
+
+def test_generic_payload_text_of_each_type() -> None:
+    v = Sample(math.nan, -3, True, "", Colour.GREEN, Level.HIGH, math.inf, None)
+    msg = rc.diagnostic(0, "sample", 0, "", rc.payload_values(v))
+    assert [(kv.key, kv.value) for kv in msg.status[0].values] == [
+        ("rate_ml_per_h", "nan"), ("count", "-3"), ("flag", "true"), ("note", ""),
+        ("colour", "green"), ("level", "2"), ("spare_s", "inf"), ("label", "default")]
+
+
+def test_generic_payload_missing_keys_take_the_absent_values() -> None:
+    got = rc.decode_payload(Sample, {"colour": "red", "level": "1"})
+    assert _same(got, Sample(math.nan, 0, False, "", Colour.RED, Level.LOW, None, None))
+    assert rc.decode_payload(Sample, {"colour": "red", "level": "1"},
+                             missing={"count": -1}).count == -1
+
+
+@pytest.mark.parametrize(("values", "match"), [
+    ({"colour": "blue", "level": "1"}, r"^Sample.colour: must be one of red, green, got 'blue'$"),
+    ({"level": "1"}, r"^Sample.colour: missing, must be one of red, green$"),
+    ({"colour": "red", "level": "1", "rate_ml_per_h": "fast"},
+     r"^Sample.rate_ml_per_h: must be a number, got 'fast'$"),
+    ({"colour": "red", "level": "1", "count": "2.5"}, r"^Sample.count: must be an integer"),
+    ({"colour": "red", "level": "3"}, r"^Sample.level: must be one of 1, 2, got '3'$"),
+])
+def test_generic_payload_malformed_text_raises_one_typed_error(values: dict[str, str],
+                                                               match: str) -> None:
+    with pytest.raises(MalformedMessageError, match=match) as info:
+        rc.decode_payload(Sample, values)
+    assert isinstance(info.value, ValueError)  # what float() / int() raised before
+
+
+def _status(values: dict[str, str], message: str = "") -> object:
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+    arr = DiagnosticArray()
+    arr.status = [DiagnosticStatus(name="x", message=message, values=[
+        KeyValue(key=k, value=v) for k, v in values.items()])]
+    return arr
+
+
+def test_shipped_payloads_missing_keys_decode_as_before() -> None:
+    """The values the key-by-key decoders gave for an absent key (NaN, '', False, 0; seed -1;
+    the runner's n_steps_done -1), and the alarm's text from the status message."""
+    empty = _status({}, "text")
+    assert _same(rc.decode_controller_status(empty),
+                 m.ControllerStatus("", math.nan, math.nan, math.nan, False, False, False, "", ""))
+    assert _same(rc.decode_pump_status(empty),
+                 m.PumpStatus("", math.nan, math.nan, math.nan, "", "", 0, 0))
+    assert _same(rc.decode_mode(empty), m.ModeEvent("", "", math.nan, "", ""))
+    assert _same(rc.decode_alarm(empty), m.AlarmEvent("", "", math.nan, "", "text"))
+    assert _same(rc.decode_patient_info(empty), m.PatientInfo("", "", -1, math.nan, 0, "", ""))
+    assert _same(rc.decode_controller_info(empty),
+                 m.ControllerInfo("", "", "", math.nan, 0, "", ""))
+    assert _same(rc.decode_estimator_info(empty), m.EstimatorInfo("", "", math.nan, 0, ""))
+    assert rc.decode_runner_info(empty) == m.RunnerInfo("", "", "", -1)
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    assert _same(rc.decode_alarm(DiagnosticArray()), m.AlarmEvent("", "", math.nan, "", ""))
+
+
+@pytest.mark.parametrize(("decode", "values", "match"), [
+    (rc.decode_pump_status, {"rate_ml_per_h": "12,5"},
+     r"^PumpStatus.rate_ml_per_h: must be a number, got '12,5'$"),
+    (rc.decode_pump_status, {"stale_commands": "many"},
+     r"^PumpStatus.stale_commands: must be an integer, got 'many'$"),
+    (rc.decode_controller_status, {"x_e_mmhg_s": ""}, r"^ControllerStatus.x_e_mmhg_s: "),
+    (rc.decode_patient_info, {"seed": "1.5"}, r"^PatientInfo.seed: must be an integer"),
+    (rc.decode_runner_info, {"n_steps_done": "x"}, r"^RunnerInfo.n_steps_done: "),
+])
+def test_shipped_payloads_non_numeric_value_raises_one_typed_error(decode: Any, values: dict,
+                                                                   match: str) -> None:
+    with pytest.raises(MalformedMessageError, match=match):
+        decode(_status(values))
+
+
+def test_shipped_payloads_carry_enums_as_text() -> None:
+    """Mode, state and priority travel as text fields: an unknown one decodes unchanged, as it
+    did (the runner's row refuses an unknown mode, scenarios.ros.lockstep)."""
+    assert rc.decode_controller_status(_status({"mode": "dancing"})).mode == "dancing"
+    assert rc.decode_alarm(_status({"priority": "urgent"})).priority == "urgent"
+    assert rc.decode_controller_status(_status({"saturated": "maybe"})).saturated is False
+
+
+def test_shipped_payload_layouts() -> None:
+    """The exact keys, texts and order on the wire (recordings and other implementations read
+    them), written out by hand."""
+    def kv(msg: Any) -> list[tuple[str, str]]:
+        return [(x.key, x.value) for x in msg.status[0].values]
+
+    nan = math.nan
+    assert kv(rc.encode_controller_status(0, m.ControllerStatus(
+        "auto", 1.5, -0.25, nan, True, False, True, "spike|recovered", "pi"))) == [
+        ("mode", "auto"), ("rate_ml_per_h", "1.5"), ("u_a_ml_per_h", "-0.25"),
+        ("x_e_mmhg_s", "nan"), ("saturated", "true"), ("scheduling_clamped", "false"),
+        ("measurement_valid", "true"), ("alarms", "spike|recovered"), ("controller", "pi")]
+    assert kv(rc.encode_mode(0, m.ModeEvent("fallback", "stale", 12.0, "auto", "lpv"))) == [
+        ("mode", "fallback"), ("reason", "stale"), ("t_s", "12.0"), ("previous", "auto"),
+        ("controller", "lpv")]
+    assert kv(rc.encode_pump_status(0, m.PumpStatus(
+        "hold", nan, 0.1, math.inf, "", "pump_occlusion", 3, 0))) == [
+        ("state", "hold"), ("commanded_ml_per_h", "nan"), ("rate_ml_per_h", "0.1"),
+        ("delivered_ml_per_h", "inf"), ("alarms", ""), ("faults", "pump_occlusion"),
+        ("stale_commands", "3"), ("intruder_messages", "0")]
+    alarm = rc.encode_alarm(0, m.AlarmEvent("spike", "low", 1e-300, "pump", "a spike"))
+    assert kv(alarm) == [("kind", "spike"), ("priority", "low"), ("t_s", "1e-300"),
+                         ("source", "pump")]
+    assert (alarm.status[0].name, alarm.status[0].message) == ("spike", "a spike")
+    assert kv(rc.encode_patient_info(0, m.PatientInfo("ready", "s", 7, 1, 0, "tok", "{}"))) == [
+        ("state", "ready"), ("scenario_name", "s"), ("seed", "7"), ("control_period_s", "1"),
+        ("n_steps_done", "0"), ("commander_token", "tok"), ("scenario_json", "{}")]
+    assert kv(rc.encode_controller_info(0, m.ControllerInfo(
+        "ready", "pi", "s", 1.0, 5, "tok", "{}"))) == [
+        ("state", "ready"), ("controller", "pi"), ("scenario_name", "s"),
+        ("control_period_s", "1.0"), ("n_steps_done", "5"), ("commander_token", "tok"),
+        ("scenario_json", "{}")]
+    assert kv(rc.encode_estimator_info(0, m.EstimatorInfo("ready", "s", 0.5, 2, "{}"))) == [
+        ("state", "ready"), ("scenario_name", "s"), ("control_period_s", "0.5"),
+        ("n_steps_done", "2"), ("scenario_json", "{}")]
+    assert kv(rc.encode_runner_info(0, 1, m.RunnerInfo("waiting", "s"))) == [
+        ("state", "waiting"), ("scenario_name", "s")]
+    assert kv(rc.encode_runner_info(0, 0, m.RunnerInfo("complete", "s", "complete", 60))) == [
+        ("state", "complete"), ("scenario_name", "s"), ("reason", "complete"),
+        ("n_steps_done", "60")]
