@@ -24,8 +24,6 @@ import sys
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, KeyValue
-from rclpy.node import Node
-from rclpy.parameter import Parameter
 from sensor_msgs.msg import FluidPressure, JointState
 
 from lpv_controller_node.law import ControlInput
@@ -36,8 +34,8 @@ from lpv_controller_node.step import build_controller, control
 from map_interfaces import names as n
 from map_interfaces import wire as w
 from map_interfaces.errors import ControlLawError, ControllerConfigError, NodeConfigError
+from map_interfaces.lockstep_peer import LockstepPeer
 from map_interfaces.messages import (
-    STATE_READY,
     STATE_WAITING_FOR_PEERS,
     AlarmEvent,
     ControllerInfo,
@@ -46,56 +44,34 @@ from map_interfaces.messages import (
     ModeEvent,
     OperatorRequest,
 )
-from map_interfaces.node_runtime import missing_writers, run_node, runner_left
-from map_interfaces.params import CONTROLLER_PARAMS, declare, declare_scenario, reject_changes
-from map_interfaces.stamp_buffer import StampBuffer
-from map_interfaces.stamps import period_ns, stamp_to_s
+from map_interfaces.node_runtime import missing_publishers, missing_writers, run_node
+from map_interfaces.params import CONTROLLER_PARAMS, declare
+from map_interfaces.stamps import stamp_to_s
 from map_interfaces.values import AlarmKind, AlarmPriority, ControllerMode
 
 
-class ControllerNode(Node):
+class ControllerNode(LockstepPeer):
     """One controller; lockstep over topics (see the module docstring)."""
 
     def __init__(self, **kwargs: Any) -> None:
-        overrides = list(kwargs.pop("parameter_overrides", []))
-        overrides.append(Parameter("use_sim_time", Parameter.Type.BOOL, True))
-        super().__init__(n.CONTROLLER_NODE, parameter_overrides=overrides, **kwargs)
-        self.scenario = declare_scenario(self, CONTROLLER_PARAMS)
-        self.kind = str(declare(self, "control_law", self.scenario.controllers[0],
-                                "Control law: a built-in or registered name, "
-                                "package.module:ClassName or file.py:ClassName (default: the "
-                                "scenario's first controller; map-testbed controllers lists them)."))
-        try:
-            resolve(self.kind)
-        except ControllerConfigError as exc:
-            raise NodeConfigError(f"parameter 'control_law': {exc}") from None
-        self.exit_on_complete = bool(declare(
-            self, "exit_on_complete", True,
-            "Exit when the runner reports the run finished [bool]."))
-        self.add_on_set_parameters_callback(reject_changes)
+        super().__init__(n.CONTROLLER_NODE, CONTROLLER_PARAMS, ("map", "scheduling", "step"),
+                         n.CONTROLLER_INFO_TOPIC, **kwargs)
         self.controller = build_controller(self.scenario, self.kind)
-        self.h_s = self.scenario.control_period_s
-        self.h_ns = period_ns(self.h_s)
         self.k: int | None = None  # next step to answer; None until the first step is seen
         self.n_done = 0
         self.estimated = self.scenario.scheduling.source == "estimator"
         self.sched_topic = n.ESTIMATE_TOPIC if self.estimated else n.SCHEDULING_TOPIC
-        self.buffer = StampBuffer(("map", "scheduling", "step"))
         self.pumps: dict[int, DiagnosticArray] = {}
         # joined mid-run: re-synchronise until the pump reports one of our commands applied (a
         # first answer that arrives after the step's command timeout is dropped as stale)
         self.resyncing = False
         self.operator: list[OperatorRequest] = []
-        self.finished: str | None = None
-        self.error: str | None = None
-        self._ready = False
         self._n_transitions = 0
         self.token = f"{n.CONTROLLER_NODE}:{secrets.token_hex(8)}"
 
         pub = self.create_publisher
         self.pub_rate = pub(JointState, n.INFUSION_TOPIC, w.COMMAND_QOS)
         self.pub_status = pub(DiagnosticArray, n.CONTROLLER_STATUS_TOPIC, w.STEP_QOS)
-        self.pub_info = pub(DiagnosticArray, n.CONTROLLER_INFO_TOPIC, w.INFO_QOS)
         self.pub_mode = pub(DiagnosticArray, n.CONTROLLER_MODE_TOPIC, w.EVENT_QOS)
         self.pub_alarm = pub(DiagnosticArray, n.ALARMS_TOPIC, w.EVENT_QOS)
         sub = self.create_subscription
@@ -109,12 +85,23 @@ class ControllerNode(Node):
         self.sub_operator = sub(KeyValue, n.OPERATOR_TOPIC,
                                 lambda m: self.operator.append(w.decode_operator(m)),
                                 w.COMMAND_QOS)
-        self.sub_runner = sub(DiagnosticArray, n.RUNNER_INFO_TOPIC, self._on_runner_info, w.INFO_QOS)
+        self.lifeline = self.sub_step
         self._publish_info(w.LEVEL_WARN, STATE_WAITING_FOR_PEERS)
         supervised = isinstance(self.controller, SupervisedController)
         mode = getattr(self.controller, "mode", ControllerMode.AUTO)
         self._publish_mode(0, ModeEvent(mode.value, "not started" if supervised else
                                         f"{self.kind} law, not supervised", 0.0, "", self.kind))
+
+    def _declare_own(self) -> None:
+        self.kind = str(declare(self, "control_law", self.scenario.controllers[0],
+                                "Control law: a built-in or registered name, "
+                                "package.module:ClassName or file.py:ClassName (default: the "
+                                "scenario's first controller; map-testbed controllers lists them)."))
+        try:
+            resolve(self.kind)
+        except ControllerConfigError as exc:
+            raise NodeConfigError(f"parameter 'control_law': {exc}") from None
+        self.ready_note = f" ({self.kind})"
 
     # --- readiness --------------------------------------------------------------------
     def missing_peers(self) -> list[str]:
@@ -122,35 +109,20 @@ class ControllerNode(Node):
             (self, self.pub_rate, n.INFUSION_TOPIC, (n.PATIENT_NODE, n.RUNNER_NODE)),
             (self, self.pub_status, n.CONTROLLER_STATUS_TOPIC, (n.RUNNER_NODE,)),
             (self, self.pub_info, n.CONTROLLER_INFO_TOPIC, (n.PATIENT_NODE,))))
-        for sub, topic in ((self.sub_map, n.MAP_TOPIC), (self.sub_sched, self.sched_topic),
-                           (self.sub_step, n.STEP_TOPIC)):
-            if sub.get_publisher_count() < 1:
-                missing.append(f"'{topic}' writer")
-        return missing
+        return missing + missing_publishers((
+            (self.sub_map, n.MAP_TOPIC, ""), (self.sub_sched, self.sched_topic, ""),
+            (self.sub_step, n.STEP_TOPIC, "")))
 
-    def poll(self) -> None:
-        if self._ready:
-            self.finished = self.finished or runner_left(self.sub_step)
-        elif not self.missing_peers():
-            self._ready = True
-            self._publish_info(w.LEVEL_OK, STATE_READY)
-            self.get_logger().info(f"ready ({self.kind}): all peers matched")
-            self._progress()
-
-    def _publish_info(self, level: int, state: str) -> None:
+    def _info(self, level: int, state: str) -> DiagnosticArray:
         sc = self.scenario
-        self.pub_info.publish(w.encode_controller_info(level, ControllerInfo(
+        return w.encode_controller_info(level, ControllerInfo(
             state, self.kind, sc.name, sc.control_period_s, self.n_done, self.token,
-            sc.model_dump_json())))
+            sc.model_dump_json()))
 
     def _publish_mode(self, ns: int, event: ModeEvent) -> None:
         self.pub_mode.publish(w.encode_mode(ns, event))
 
     # --- lockstep -----------------------------------------------------------------------
-    def _keep(self, stream: str, ns: int, msg: Any) -> None:
-        if self.buffer.put(stream, ns, msg):
-            self._progress()
-
     def _on_pump(self, msg: DiagnosticArray) -> None:
         if self.n_done == 0 or self.resyncing:  # only to re-synchronise a (re)started controller
             self.pumps = {w.header_ns(msg): msg}
@@ -201,9 +173,7 @@ class ControllerNode(Node):
         try:
             out = control(self.controller, t_s, sample.map_mmhg, reference, rho_hat, stamp_s=stamp_s)
         except ControlLawError as exc:  # the run stops with one line; the rows so far are kept
-            self.error = str(exc)
-            self.get_logger().error(self.error)
-            return self._publish_info(w.LEVEL_ERROR, self.error)
+            return self._fail(str(exc))
         alarms = "|".join(a for a in (self._publish_events(ns), extra) if a)
         self.pub_rate.publish(w.encode_infusion(ns, InfusionCommand(out.rate_ml_per_h,
                                                                     self.token)))
@@ -245,9 +215,6 @@ class ControllerNode(Node):
         for alarm in alarms:
             self.pub_alarm.publish(w.encode_alarm(ns, alarm))
         return "|".join(a.kind for a in alarms)
-
-    def _on_runner_info(self, msg: DiagnosticArray) -> None:
-        self.finished = self.finished or w.run_finished(msg)
 
 
 def main(args: list[str] | None = None) -> int:

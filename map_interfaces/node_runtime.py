@@ -176,3 +176,10 @@ def missing_writers(checks: Sequence[tuple[Any, Any, str, Sequence[str]]]) -> li
     """``'<topic>' readers (<peers>)`` for each (node, publisher, topic, peers) not yet matched."""
     return [f"'{topic}' readers ({', '.join(peers)})" for node, pub, topic, peers in checks
             if not writer_matched(node, pub, topic, peers)]
+
+
+def missing_publishers(checks: Sequence[tuple[Any, str, str]]) -> list[str]:
+    """``'<topic>' writer (<who>)`` for each (subscription, topic, who) no writer matches yet
+    (``who`` '' is left out)."""
+    return [f"'{topic}' writer" + (f" ({who})" if who else "") for sub, topic, who in checks
+            if sub.get_publisher_count() < 1]

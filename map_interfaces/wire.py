@@ -20,7 +20,9 @@ topic (relative)           type                            publisher            
 =========================  ==============================  ==========================  ==========
 
 Stamps are integer nanoseconds (:mod:`map_interfaces.stamps`). Content types and key constants are in
-:mod:`map_interfaces.messages`; ``tests/map_interfaces/test_wire.py`` round-trips every pair.
+:mod:`map_interfaces.messages`; ``tests/map_interfaces/test_wire.py`` round-trips every pair. The
+DiagnosticArray payloads travel through one codec driven by their dataclass
+(:func:`payload_values`, :func:`decode_payload`: keys = field names, in field order).
 """
 
 from __future__ import annotations
@@ -552,3 +554,25 @@ def run_finished(msg: DiagnosticArray) -> str | None:
 
 def decode_runner_info(msg: DiagnosticArray) -> RunnerInfo:
     return decode_payload(RunnerInfo, diagnostic_values(msg))
+
+
+#: The decoder of every topic (what a generic reader, the runner, a recorder uses).
+DECODERS: dict[str, Callable[[Any], Any]] = {
+    names.CLOCK_TOPIC: decode_clock,
+    names.STEP_TOPIC: decode_step,
+    names.MAP_TOPIC: decode_map,
+    names.SCHEDULING_TOPIC: decode_scheduling,
+    names.ESTIMATE_TOPIC: decode_estimate,
+    names.TRUTH_TOPIC: decode_truth,
+    names.INFUSION_TOPIC: decode_infusion,
+    names.CONTROLLER_STATUS_TOPIC: decode_controller_status,
+    names.CONTROLLER_MODE_TOPIC: decode_mode,
+    names.OPERATOR_TOPIC: decode_operator,
+    names.PUMP_STATUS_TOPIC: decode_pump_status,
+    names.ALARMS_TOPIC: decode_alarm,
+    names.COMMAND_TIMEOUT_TOPIC: decode_command_timeout,
+    names.PATIENT_INFO_TOPIC: decode_patient_info,
+    names.CONTROLLER_INFO_TOPIC: decode_controller_info,
+    names.RUNNER_INFO_TOPIC: decode_runner_info,
+    names.ESTIMATOR_INFO_TOPIC: decode_estimator_info,
+}

@@ -17,14 +17,12 @@ import time
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
-from rclpy.node import Node
-from rclpy.parameter import Parameter
 from sensor_msgs.msg import FluidPressure, JointState
 
 from map_interfaces import names as n
 from map_interfaces import wire as w
+from map_interfaces.lockstep_peer import LockstepPeer
 from map_interfaces.messages import (
-    STATE_READY,
     STATE_WAITING_FOR_PEERS,
     AlarmEvent,
     MapSample,
@@ -32,10 +30,9 @@ from map_interfaces.messages import (
     PumpStatus,
     Truth,
 )
-from map_interfaces.node_runtime import missing_writers, run_node, runner_left
-from map_interfaces.params import PATIENT_PARAMS, declare, declare_scenario, reject_changes
-from map_interfaces.stamp_buffer import StampBuffer
-from map_interfaces.stamps import period_ns, s_to_stamp, stamp_to_s
+from map_interfaces.node_runtime import missing_publishers, missing_writers, run_node
+from map_interfaces.params import PATIENT_PARAMS, declare
+from map_interfaces.stamps import s_to_stamp, stamp_to_s
 from map_interfaces.values import AlarmPriority
 from map_patient_node.pump import Pump, PumpPolicy, commander_label
 from map_patient_node.step import build_faults, build_patient, deliver, observe
@@ -46,30 +43,17 @@ from map_patient_node.step import build_faults, build_patient, deliver, observe
 NAMING_GRACE_S = 2.0
 
 
-class PatientNode(Node):
+class PatientNode(LockstepPeer):
     """One virtual patient with its monitor and pump; lockstep over topics."""
 
     def __init__(self, **kwargs: Any) -> None:
-        overrides = list(kwargs.pop("parameter_overrides", []))
-        overrides.append(Parameter("use_sim_time", Parameter.Type.BOOL, True))
-        super().__init__(n.PATIENT_NODE, parameter_overrides=overrides, **kwargs)
-        self.scenario = declare_scenario(self, PATIENT_PARAMS)
-        self.exit_on_complete = bool(declare(self, "exit_on_complete", True,
-                                             "Exit when the runner reports the run finished [bool]."))
-        # an outside controller (minimal contract): known by its node name only, no token
-        self.external = str(declare(self, "commander_node", "", "Node name of an outside "
-                                    "controller whose commands the pump applies without a "
-                                    "commander token; '' = the shipped lpv_controller_node."))
-        self.commander = self.external or n.CONTROLLER_NODE
-        self.add_on_set_parameters_callback(reject_changes)
+        super().__init__(n.PATIENT_NODE, PATIENT_PARAMS, ("step", "rate"), n.PATIENT_INFO_TOPIC,
+                         **kwargs)
         self.patient = build_patient(self.scenario)
         self.faults = build_faults(self.scenario, skip_process_level=True)
         self.pump = Pump(PumpPolicy.from_spec(self.scenario.pump))
-        self.h_s = self.scenario.control_period_s
-        self.h_ns = period_ns(self.h_s)
         self.k = 0
         self.measured = False  # step k measured, waiting for its rate
-        self.buffer = StampBuffer(("step", "rate"))
         self.timeouts: set[int] = set()
         self.commander_token = ""
         # commands whose token is not (yet) announced: a restarted controller's first commands
@@ -80,15 +64,11 @@ class PatientNode(Node):
         # command-topic endpoints whose node name discovery has not delivered yet (GID -> wall
         # time first seen): a restarted controller's publisher shows up nameless for a moment
         self.nameless_since: dict[str, float] = {}
-        self.finished: str | None = None
-        self.error: str | None = None
-        self._ready = False
 
         pub = self.create_publisher
         self.pub_map = pub(FluidPressure, n.MAP_TOPIC, w.STEP_QOS)
         self.pub_sched = pub(JointState, n.SCHEDULING_TOPIC, w.STEP_QOS)
         self.pub_truth = pub(JointState, n.TRUTH_TOPIC, w.STEP_QOS)
-        self.pub_info = pub(DiagnosticArray, n.PATIENT_INFO_TOPIC, w.INFO_QOS)
         self.pub_pump = pub(DiagnosticArray, n.PUMP_STATUS_TOPIC, w.STEP_QOS)
         self.pub_alarm = pub(DiagnosticArray, n.ALARMS_TOPIC, w.EVENT_QOS)
         sub = self.create_subscription
@@ -97,8 +77,15 @@ class PatientNode(Node):
                                  w.INFO_QOS)
         self.sub_step = sub(JointState, n.STEP_TOPIC, self._on_step, w.RECORDER_QOS)
         self.sub_rate = sub(JointState, n.INFUSION_TOPIC, self._on_rate, w.RECORDER_QOS)
-        self.sub_runner = sub(DiagnosticArray, n.RUNNER_INFO_TOPIC, self._on_runner_info, w.INFO_QOS)
+        self.lifeline = self.sub_step
         self._publish_info(w.LEVEL_WARN, STATE_WAITING_FOR_PEERS)
+
+    def _declare_own(self) -> None:
+        # an outside controller (minimal contract): known by its node name only, no token
+        self.external = str(declare(self, "commander_node", "", "Node name of an outside "
+                                    "controller whose commands the pump applies without a "
+                                    "commander token; '' = the shipped lpv_controller_node."))
+        self.commander = self.external or n.CONTROLLER_NODE
 
     # --- readiness --------------------------------------------------------------------
     def missing_peers(self) -> list[str]:
@@ -111,34 +98,21 @@ class PatientNode(Node):
             (self, self.pub_sched, n.SCHEDULING_TOPIC, (n.RUNNER_NODE,) if est else optional),
             (self, self.pub_truth, n.TRUTH_TOPIC, (n.RUNNER_NODE,)),
             (self, self.pub_pump, n.PUMP_STATUS_TOPIC, optional + est)))
-        if self.sub_step.get_publisher_count() < 1:
-            missing.append(f"'{n.STEP_TOPIC}' writer (runner)")
-        if self.sub_rate.get_publisher_count() < 1:
-            missing.append(f"'{n.INFUSION_TOPIC}' writer (controller)")
+        missing += missing_publishers(((self.sub_step, n.STEP_TOPIC, "runner"),
+                                       (self.sub_rate, n.INFUSION_TOPIC, "controller")))
         if not self.commander_token and not self.external:
             missing.append(f"commander token ('{n.CONTROLLER_INFO_TOPIC}')")
         return missing
 
-    def poll(self) -> None:
-        """Called by the spin loop: announce readiness once every peer is matched; leave with the
-        runner."""
-        if self._ready:
-            self.finished = self.finished or runner_left(self.sub_step)
-        elif not self.missing_peers():
-            self._ready = True
-            self._publish_info(w.LEVEL_OK, STATE_READY)
-            self.get_logger().info("ready: all peers matched")
-
-    def _publish_info(self, level: int, state: str) -> None:
+    def _info(self, level: int, state: str) -> DiagnosticArray:
         sc = self.scenario
-        self.pub_info.publish(w.encode_patient_info(level, PatientInfo(
+        return w.encode_patient_info(level, PatientInfo(
             state, sc.name, sc.seed, sc.control_period_s, self.k, self.commander_token,
-            sc.model_dump_json())))
+            sc.model_dump_json()))
 
     # --- lockstep -----------------------------------------------------------------------
     def _on_step(self, msg: JointState) -> None:
-        if self.buffer.put("step", w.header_ns(msg), msg):
-            self._progress()
+        self._keep("step", w.header_ns(msg), msg)
 
     def _on_controller_info(self, msg: DiagnosticArray) -> None:
         token = w.decode_controller_info(msg).commander_token
@@ -194,11 +168,10 @@ class PatientNode(Node):
         meas = obs.measurement
         sent = w.decode_step(step).output_disturbance_mmhg
         if sent != meas.output_disturbance_mmhg:
-            self.error = (f"step {self.k}: the runner's output disturbance {sent!r} mmHg differs "
-                          f"from this patient's scenario ({meas.output_disturbance_mmhg!r} mmHg): "
-                          "nodes were started with different scenarios")
-            self.get_logger().error(self.error)
-            return self._publish_info(w.LEVEL_ERROR, self.error)
+            return self._fail(f"step {self.k}: the runner's output disturbance {sent!r} mmHg "
+                              f"differs from this patient's scenario "
+                              f"({meas.output_disturbance_mmhg!r} mmHg): nodes were started "
+                              "with different scenarios")
         stamp = ns if self.faults is None else s_to_stamp(obs.stamp_s, self.h_s, self.h_ns)
         self.pub_map.publish(w.encode_map(MapSample(stamp, ns, obs.map_mmhg)))
         self.pub_sched.publish(w.encode_scheduling(ns, obs.rho_hat))
@@ -251,9 +224,6 @@ class PatientNode(Node):
             if self.pump.intruder(t_s, who, key=gid):
                 self.get_logger().error(f"intruder on '{n.INFUSION_TOPIC}': {who}")
         self.pump.intruder_present = bool(others)
-
-    def _on_runner_info(self, msg: DiagnosticArray) -> None:
-        self.finished = self.finished or w.run_finished(msg)
 
 
 def main(args: list[str] | None = None) -> int:

@@ -19,55 +19,38 @@ import sys
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
-from rclpy.node import Node
-from rclpy.parameter import Parameter
 from sensor_msgs.msg import FluidPressure, JointState
 
 from map_interfaces import names as n
 from map_interfaces import wire as w
-from map_interfaces.messages import STATE_READY, STATE_WAITING_FOR_PEERS, EstimatorInfo
-from map_interfaces.node_runtime import missing_writers, run_node, runner_left
-from map_interfaces.params import ESTIMATOR_PARAMS, declare, declare_scenario, reject_changes
-from map_interfaces.stamp_buffer import StampBuffer
-from map_interfaces.stamps import period_ns, stamp_to_s
+from map_interfaces.lockstep_peer import LockstepPeer
+from map_interfaces.messages import STATE_WAITING_FOR_PEERS, EstimatorInfo
+from map_interfaces.node_runtime import missing_publishers, missing_writers, run_node
+from map_interfaces.params import ESTIMATOR_PARAMS
+from map_interfaces.stamps import stamp_to_s
 from scheduling_estimator.estimator import SchedulingEstimator, estimator_config
 
 
-class EstimatorNode(Node):
+class EstimatorNode(LockstepPeer):
     """One scheduling estimator; lockstep over topics (see the module docstring)."""
 
     def __init__(self, **kwargs: Any) -> None:
-        overrides = list(kwargs.pop("parameter_overrides", []))
-        overrides.append(Parameter("use_sim_time", Parameter.Type.BOOL, True))
-        super().__init__(n.ESTIMATOR_NODE, parameter_overrides=overrides, **kwargs)
-        self.scenario = declare_scenario(self, ESTIMATOR_PARAMS)
-        self.exit_on_complete = bool(declare(
-            self, "exit_on_complete", True,
-            "Exit when the runner reports the run finished [bool]."))
-        self.add_on_set_parameters_callback(reject_changes)
+        super().__init__(n.ESTIMATOR_NODE, ESTIMATOR_PARAMS, ("map", "pump"),
+                         n.ESTIMATOR_INFO_TOPIC, **kwargs)
         self.estimator = SchedulingEstimator(estimator_config(self.scenario))
         # load (or, once per machine, compile) the kernel now, before the node says it is ready:
         # the runner's watchdog would otherwise count the compilation against step 0
         self.estimator.update(0.0, math.nan, None)
         self.estimator.reset()
-        self.h_s = self.scenario.control_period_s
-        self.h_ns = period_ns(self.h_s)
         self.k: int | None = None  # next step to estimate; None until the first sample is seen
         self.n_done = 0
-        self.buffer = StampBuffer(("map", "pump"))
-        self.finished: str | None = None
-        self.error: str | None = None
-        self._ready = False
 
         self.pub_estimate = self.create_publisher(JointState, n.ESTIMATE_TOPIC, w.STEP_QOS)
-        self.pub_info = self.create_publisher(DiagnosticArray, n.ESTIMATOR_INFO_TOPIC, w.INFO_QOS)
         sub = self.create_subscription
         self.sub_map = sub(FluidPressure, n.MAP_TOPIC,
                            lambda m: self._keep("map", w.delivery_ns(m), m), w.RECORDER_QOS)
         self.sub_pump = sub(DiagnosticArray, n.PUMP_STATUS_TOPIC,
                             lambda m: self._keep("pump", w.header_ns(m), m), w.RECORDER_QOS)
-        self.sub_runner = sub(DiagnosticArray, n.RUNNER_INFO_TOPIC, self._on_runner_info,
-                              w.INFO_QOS)
         self._publish_info(w.LEVEL_WARN, STATE_WAITING_FOR_PEERS)
 
     # --- readiness --------------------------------------------------------------------
@@ -75,32 +58,15 @@ class EstimatorNode(Node):
         """What is not matched yet (empty when every writer has its readers)."""
         missing = missing_writers(((self, self.pub_estimate, n.ESTIMATE_TOPIC,
                                     (n.CONTROLLER_NODE, n.RUNNER_NODE)),))
-        for s, topic in ((self.sub_map, n.MAP_TOPIC), (self.sub_pump, n.PUMP_STATUS_TOPIC)):
-            if s.get_publisher_count() < 1:
-                missing.append(f"'{topic}' writer ({n.PATIENT_NODE})")
-        return missing
+        return missing + missing_publishers(((self.sub_map, n.MAP_TOPIC, n.PATIENT_NODE),
+                                             (self.sub_pump, n.PUMP_STATUS_TOPIC, n.PATIENT_NODE)))
 
-    def poll(self) -> None:
-        """Called by the spin loop: announce readiness once every peer is matched; leave with the
-        runner."""
-        if self._ready:
-            self.finished = self.finished or runner_left(self.sub_runner)
-        elif not self.missing_peers():
-            self._ready = True
-            self._publish_info(w.LEVEL_OK, STATE_READY)
-            self.get_logger().info("ready: all peers matched")
-            self._progress()
-
-    def _publish_info(self, level: int, state: str) -> None:
+    def _info(self, level: int, state: str) -> DiagnosticArray:
         sc = self.scenario
-        self.pub_info.publish(w.encode_estimator_info(level, EstimatorInfo(
-            state, sc.name, sc.control_period_s, self.n_done, sc.model_dump_json())))
+        return w.encode_estimator_info(level, EstimatorInfo(
+            state, sc.name, sc.control_period_s, self.n_done, sc.model_dump_json()))
 
     # --- lockstep -----------------------------------------------------------------------
-    def _keep(self, stream: str, ns: int, msg: Any) -> None:
-        if self.buffer.put(stream, ns, msg):
-            self._progress()
-
     def _progress(self) -> None:
         if not self._ready:
             return
@@ -131,9 +97,6 @@ class EstimatorNode(Node):
         estimate = self.estimator.update(self.k * self.h_s, sample.map_mmhg, rate,
                                          stamp_to_s(sample.stamp_ns, self.h_s, self.h_ns))
         self.pub_estimate.publish(w.encode_estimate(ns, estimate))
-
-    def _on_runner_info(self, msg: DiagnosticArray) -> None:
-        self.finished = self.finished or w.run_finished(msg)
 
 
 def main(args: list[str] | None = None) -> int:

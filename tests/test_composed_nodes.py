@@ -1,7 +1,8 @@
 """The patient and controller nodes (and the estimator node, when the scenario schedules on it)
 in ONE process and one executor, with a stub runner (ros2/examples' composed.py pattern):
 readiness, stamp buffering and the lockstep protocol are tested without separate processes, and
-the rows equal the in-process loop's."""
+the rows equal the in-process loop's; and the skeleton they share
+(map_interfaces.lockstep_peer) with a one-stream peer."""
 
 from __future__ import annotations
 
@@ -48,33 +49,24 @@ class StubRunner:
     """Just enough of the runner: publishes ``scenario/step``, collects the answers by stamp."""
 
     def __init__(self, ctx: Any, scenario: Any) -> None:
-        from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.node import Node
-        from sensor_msgs.msg import FluidPressure, JointState
+        from sensor_msgs.msg import JointState
 
         self.node = Node(n.RUNNER_NODE, context=ctx)
         self.scenario = scenario
         self.pub_step = self.node.create_publisher(JointState, n.STEP_TOPIC, w.STEP_QOS)
         self.got: dict[str, dict[int, Any]] = {}
         self.ready: dict[str, str] = {}
-        for topic, msg_type, decode in (
-                (n.MAP_TOPIC, FluidPressure, w.decode_map),
-                (n.SCHEDULING_TOPIC, JointState, w.decode_scheduling),
-                (n.TRUTH_TOPIC, JointState, w.decode_truth),
-                (n.INFUSION_TOPIC, JointState, w.decode_infusion),
-                (n.CONTROLLER_STATUS_TOPIC, DiagnosticArray, w.decode_controller_status),
-                (n.PUMP_STATUS_TOPIC, DiagnosticArray, w.decode_pump_status),
-                (n.ESTIMATE_TOPIC, JointState, w.decode_estimate)):
+        for topic in (n.MAP_TOPIC, n.SCHEDULING_TOPIC, n.TRUTH_TOPIC, n.INFUSION_TOPIC,
+                      n.CONTROLLER_STATUS_TOPIC, n.PUMP_STATUS_TOPIC, n.ESTIMATE_TOPIC):
             self.got[topic] = {}
             self.node.create_subscription(
-                msg_type, topic, lambda m, t=topic, d=decode: self.got[t].__setitem__(
-                    w.header_ns(m), d(m)), w.RECORDER_QOS)
-        for topic, decode in ((n.PATIENT_INFO_TOPIC, w.decode_patient_info),
-                              (n.CONTROLLER_INFO_TOPIC, w.decode_controller_info),
-                              (n.ESTIMATOR_INFO_TOPIC, w.decode_estimator_info)):
+                w.TOPICS[topic][0], topic, lambda m, t=topic: self.got[t].__setitem__(
+                    w.header_ns(m), w.DECODERS[t](m)), w.RECORDER_QOS)
+        for topic in (n.PATIENT_INFO_TOPIC, n.CONTROLLER_INFO_TOPIC, n.ESTIMATOR_INFO_TOPIC):
             self.node.create_subscription(
-                DiagnosticArray, topic, lambda m, t=topic, d=decode: self.ready.__setitem__(
-                    t, d(m).state), w.RECORDER_INFO_QOS)
+                w.TOPICS[topic][0], topic, lambda m, t=topic: self.ready.__setitem__(
+                    t, w.DECODERS[t](m).state), w.RECORDER_INFO_QOS)
 
     def publish_step(self, k: int) -> None:
         t = k * self.scenario.control_period_s
@@ -149,4 +141,108 @@ def test_patient_and_controller_nodes_in_one_process(context: Any, tmp_path: Pat
     finally:
         ex.shutdown()
         for node in (*nodes, runner.node):
+            node.destroy_node()
+
+
+def test_lockstep_peer_skeleton(context: Any, tmp_path: Path) -> None:
+    """map_interfaces.lockstep_peer alone, with a one-stream peer: parameters fixed and sim time
+    forced, nothing taken before ready, the buffered step taken at ready, done steps refused,
+    an error said on the latched info, and the two ways a run ends for a peer."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import JointState
+
+    from map_interfaces.lockstep_peer import LockstepPeer
+    from map_interfaces.messages import STATE_WAITING_FOR_PEERS, EstimatorInfo, RunnerInfo
+    from map_interfaces.params import ESTIMATOR_PARAMS, declare
+
+    class Peer(LockstepPeer):
+        def __init__(self, **kwargs: Any) -> None:
+            super().__init__("lockstep_peer_test", ESTIMATOR_PARAMS, ("step",),
+                             n.ESTIMATOR_INFO_TOPIC, **kwargs)
+            self.blocked = ["a peer"]
+            self.done: list[int] = []
+            self.sub_step = self.create_subscription(
+                JointState, n.STEP_TOPIC, lambda m: self._keep("step", w.header_ns(m), m),
+                w.RECORDER_QOS)
+            self.lifeline = self.sub_step
+            self._publish_info(w.LEVEL_WARN, STATE_WAITING_FOR_PEERS)
+
+        def _declare_own(self) -> None:
+            self.own = declare(self, "own_setting", 2.0, "A test parameter [-].")
+
+        def missing_peers(self) -> list[str]:
+            return list(self.blocked)
+
+        def _info(self, level: int, state: str) -> DiagnosticArray:
+            return w.encode_estimator_info(level, EstimatorInfo(
+                state, self.scenario.name, self.h_s, len(self.done), ""))
+
+        def _progress(self) -> None:
+            if not self._ready:
+                return
+            while self.buffer.has("step", ns := len(self.done) * self.h_ns):
+                self.buffer.pop("step", ns)
+                self.done.append(ns)
+                self.buffer.advance(ns + self.h_ns)
+
+    path = tmp_path / "composed.yaml"
+    path.write_text(yaml.safe_dump(SCENARIO), encoding="utf-8")
+    peer = Peer(context=context, parameter_overrides=[Parameter("scenario_file", value=str(path))])
+    assert peer.get_parameter("use_sim_time").value is True and peer.own == 2.0
+    assert not peer.set_parameters([Parameter("own_setting", value=3.0)])[0].successful
+    runner = Node(n.RUNNER_NODE, context=context)
+    pub_step = runner.create_publisher(JointState, n.STEP_TOPIC, w.STEP_QOS)
+    pub_runner = runner.create_publisher(DiagnosticArray, n.RUNNER_INFO_TOPIC, w.INFO_QOS)
+    infos: list[tuple[int, str]] = []
+    runner.create_subscription(DiagnosticArray, n.ESTIMATOR_INFO_TOPIC, lambda m: infos.append(
+        (w.diagnostic_level(m), w.decode_estimator_info(m).state)), w.RECORDER_INFO_QOS)
+    ex = SingleThreadedExecutor(context=context)
+    for node in (peer, runner):
+        ex.add_node(node)
+
+    def spin_until(cond: Any, what: str) -> None:
+        end = time.monotonic() + 20.0
+        while not cond():
+            assert time.monotonic() < end, f"timed out waiting for {what}"
+            ex.spin_once(timeout_sec=0.01)
+
+    def step(k: int) -> None:
+        pub_step.publish(w.encode_step(k * peer.h_ns, StepCommand(70.0, 0.0, k)))
+
+    try:
+        spin_until(lambda: peer.sub_step.get_publisher_count() == 1 and infos, "discovery")
+        assert infos[-1] == (w.LEVEL_WARN, STATE_WAITING_FOR_PEERS)
+        step(0)
+        spin_until(lambda: peer.buffer.has("step", 0), "step 0 buffered")
+        peer.poll()
+        assert not peer._ready and peer.done == []  # a peer is missing: nothing is taken
+        peer.blocked = []
+        peer.poll()
+        assert peer.done == [0]  # ready: the step buffered meanwhile is taken at once
+        spin_until(lambda: infos[-1] == (w.LEVEL_OK, "ready"), "ready on the info topic")
+        step(0)  # done already: refused
+        step(1)
+        spin_until(lambda: len(peer.done) == 2, "step 1")
+        for _ in range(20):
+            ex.spin_once(timeout_sec=0.01)
+        assert peer.done == [0, peer.h_ns]
+        peer._fail("step 2: it broke")
+        assert peer.error == "step 2: it broke"
+        spin_until(lambda: infos[-1] == (w.LEVEL_ERROR, "step 2: it broke"), "the error")
+        peer.poll()
+        assert peer.finished is None  # the runner is still there
+        pub_runner.publish(w.encode_runner_info(0, w.LEVEL_OK,
+                                                RunnerInfo("complete", "composed", "", 2)))
+        spin_until(lambda: peer.finished == "complete", "the runner's final state")
+        peer.finished = None
+        runner.destroy_publisher(pub_step)
+        spin_until(lambda: peer.sub_step.get_publisher_count() == 0, "the runner leaving")
+        peer.poll()
+        assert peer.finished == "runner gone"
+    finally:
+        ex.shutdown()
+        for node in (peer, runner):
             node.destroy_node()

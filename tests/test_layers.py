@@ -1,12 +1,13 @@
 """The arrows between floors run one way (docs/architecture.md, "Who imports whom").
 
 Floors, bottom to top: the contract (``map_interfaces``; its ROS side ``wire``, ``node_runtime``,
-``params``), the pure cores (``map_patient_node``, ``lpv_controller_node``, ``gain_synthesis``,
-without their ``node`` modules), the nodes, the in-process engine (``scenarios.engine``), the ROS
-orchestration (``scenarios.ros``), the studies (``scenarios.studies``) and the user CLI
-(``scenarios.cli``). A module may import its own floor and the floors below it, with two more
-rules: the two node packages never import each other, and the contract imports nothing of the
-project but itself. Every import is read from the source (also those inside functions).
+``lockstep_peer``, ``params``), the pure cores (``map_patient_node``, ``lpv_controller_node``,
+``gain_synthesis``, without their ``node`` modules), the nodes, the in-process engine
+(``scenarios.engine``), the ROS orchestration (``scenarios.ros``), the studies
+(``scenarios.studies``) and the user CLI (``scenarios.cli``). A module may import its own floor
+and the floors below it, with two more rules: the two node packages never import each other, and
+the contract imports nothing of the project but itself. Every import is read from the source
+(also those inside functions).
 """
 
 from __future__ import annotations
@@ -21,7 +22,8 @@ PACKAGES = ("map_interfaces", "map_patient_node", "lpv_controller_node", "schedu
             "gain_synthesis", "scenarios")
 #: one ROS package per process: each holds its pure core and its ``node`` module
 NODE_PACKAGES = {"map_patient_node", "lpv_controller_node", "scheduling_estimator"}
-CONTRACT_ROS = {"map_interfaces.wire", "map_interfaces.node_runtime", "map_interfaces.params"}
+CONTRACT_ROS = {"map_interfaces.wire", "map_interfaces.node_runtime", "map_interfaces.params",
+                "map_interfaces.lockstep_peer"}
 #: the controller's file formats gain_synthesis writes (the paper's gain grid, the lpv-2dof design)
 DESIGN_FILE_FORMATS = {"lpv_controller_node.gain_grid", "lpv_controller_node.two_dof_design"}
 FLOORS = ("contract", "contract-ros", "core", "node", "engine", "ros", "studies", "cli")

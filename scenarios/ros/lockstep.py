@@ -268,6 +268,36 @@ def spin_while(executor: Any, busy: Callable[[], bool], timeout_s: float) -> Non
         executor.spin_once(timeout_sec=0.05)
 
 
+def await_answers(executor: Any, answers: Answers, k: int, period_s: float,
+                  settings: RunnerSettings, *, check: Callable[[], None],
+                  on_timeout: Callable[[], None], publishers: Callable[[str], int]) -> bool:
+    """Spin until ``answers`` holds every answer of step ``k``; True if its command timed out.
+
+    ``check()`` runs after each spin (a node that failed says so at once, on its latched info).
+    With ``command_grace_s`` > 0, a controller still silent after that wall time while the
+    patient answered gets ``on_timeout()`` (the runner publishes the command timeout) and the
+    step goes on without it. An answer missing for ``watchdog_timeout_s`` raises
+    :class:`RunFailed` with :func:`diagnose`'s message (``publishers(topic)``: writers left).
+    """
+    ns = k * answers.h_ns
+    started = time.monotonic()
+    deadline, timed_out = started + settings.watchdog_timeout_s, False
+    while missing := answers.missing(ns, timed_out):
+        executor.spin_once(timeout_sec=0.01 if settings.command_grace_s else 0.05)
+        check()
+        now = time.monotonic()
+        if (settings.command_grace_s > 0 and not timed_out
+                and now - started > settings.command_grace_s and controller_silent(missing)):
+            timed_out = True
+            on_timeout()
+            deadline = now + settings.watchdog_timeout_s
+            continue
+        if now > deadline:
+            raise RunFailed(diagnose(k, period_s, settings.watchdog_timeout_s, missing,
+                                     publishers))
+    return timed_out
+
+
 def controller_silent(missing: list[tuple[str, str]]) -> bool:
     """Only the controller's answers are missing (the patient answered the step)."""
     return any(t in CONTROL_TOPICS for t, _ in missing) and not any(

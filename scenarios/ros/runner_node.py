@@ -11,6 +11,7 @@ to a viewer, :mod:`scenarios.ros.live`). A wall-clock watchdog names a node that
 from __future__ import annotations
 
 import contextlib
+import functools
 import sys
 import time
 from typing import Any
@@ -25,7 +26,7 @@ from sensor_msgs.msg import JointState
 from map_interfaces import names as n
 from map_interfaces import wire as w
 from map_interfaces.messages import STATE_WAITING, RunnerInfo, StepCommand
-from map_interfaces.node_runtime import missing_writers, run_node
+from map_interfaces.node_runtime import missing_publishers, missing_writers, run_node
 from map_interfaces.params import RUNNER_PARAMS, declare, declare_scenario
 from map_interfaces.scenario import Scenario
 from map_interfaces.stamps import period_ns
@@ -37,8 +38,7 @@ from scenarios.ros.lockstep import (
     Answers,
     RunFailed,
     RunnerSettings,
-    controller_silent,
-    diagnose,
+    await_answers,
     effective_scenario,
     final_state,
     open_result_writer,
@@ -48,13 +48,9 @@ from scenarios.ros.lockstep import (
 )
 from scenarios.ros.recording import RunRecording
 
-#: How each answer is decoded, and the stamp it belongs to (a re-sent MAP sample: its step).
-_DECODE = {n.MAP_TOPIC: w.decode_map, n.SCHEDULING_TOPIC: w.decode_scheduling, n.TRUTH_TOPIC: w.decode_truth,
-           n.INFUSION_TOPIC: w.decode_infusion, n.CONTROLLER_STATUS_TOPIC: w.decode_controller_status,
-           n.PUMP_STATUS_TOPIC: w.decode_pump_status, n.ESTIMATE_TOPIC: w.decode_estimate}
-_INFOS = {n.PATIENT_INFO_TOPIC: (n.PATIENT_NODE, w.decode_patient_info),
-          n.CONTROLLER_INFO_TOPIC: (n.CONTROLLER_NODE, w.decode_controller_info),
-          n.ESTIMATOR_INFO_TOPIC: (n.ESTIMATOR_NODE, w.decode_estimator_info)}
+#: The latched infos the runner decodes (readiness, token, scenario), by owner.
+_INFOS = {n.PATIENT_INFO_TOPIC: n.PATIENT_NODE, n.CONTROLLER_INFO_TOPIC: n.CONTROLLER_NODE,
+          n.ESTIMATOR_INFO_TOPIC: n.ESTIMATOR_NODE}
 #: Recorded only (latched event topics and the operator's requests).
 _EVENTS = (n.CONTROLLER_MODE_TOPIC, n.ALARMS_TOPIC, n.OPERATOR_TOPIC)
 
@@ -92,20 +88,17 @@ class RunnerNode(Node):
 
     # --- callbacks (raw CDR: recorded as received, decoded once) -------------------------
     def _answer_cb(self, topic: str) -> Any:
-        msg_type, decode = w.TOPICS[topic][0], _DECODE[topic]
+        msg_type, decode = w.TOPICS[topic][0], w.DECODERS[topic]
 
         def cb(data: bytes) -> None:
             msg = deserialize_message(data, msg_type)
             value: Any = decode(msg)
             self.recording.write(topic, w.header_ns(msg), data)
-            if topic == n.INFUSION_TOPIC and value.token != self._token():
+            if topic == n.INFUSION_TOPIC and value.token != getattr(
+                    self.infos.get(n.CONTROLLER_NODE), "commander_token", ""):
                 return  # not the announced controller: recorded, never the step's command
             self.answers.put(topic, w.delivery_ns(msg), value)
         return cb
-
-    def _token(self) -> str:
-        info = self.infos.get(n.CONTROLLER_NODE)
-        return info.commander_token if info is not None else ""
 
     def _other_cb(self, topic: str) -> Any:
         """Latched infos (decoded: readiness, token, scenario) and events: recorded."""
@@ -113,9 +106,9 @@ class RunnerNode(Node):
 
         def cb(data: bytes) -> None:
             msg = deserialize_message(data, msg_type)
-            if topic in _INFOS:
-                owner, decode = _INFOS[topic]
-                self.infos[owner], self.info_levels[owner] = decode(msg), w.diagnostic_level(msg)
+            if (owner := _INFOS.get(topic)) is not None:
+                self.infos[owner] = w.DECODERS[topic](msg)
+                self.info_levels[owner] = w.diagnostic_level(msg)
             ns = w.header_ns(msg) if topic in _EVENTS and hasattr(msg, "header") else self.answers.now_ns
             self.recording.write(topic, ns, data)
         return cb
@@ -140,10 +133,9 @@ class RunnerNode(Node):
             [(self, self.pub_step, n.STEP_TOPIC, (n.PATIENT_NODE, commander)),
              (self, self.pub_timeout, n.COMMAND_TIMEOUT_TOPIC, (n.PATIENT_NODE,))]
             + [(self, self.pub_clock, n.CLOCK_TOPIC, (n.FAULT_AGENT_NODE,))] * agent)
-        missing += [f"'{topic}' writer ({owner})"
-                    for sub, (topic, owner) in zip(self.subs, ANSWERS, strict=True)
-                    if sub.get_publisher_count() < 1 and (topic, owner) in self.answers.expected]
-        return missing
+        return missing + missing_publishers([(sub, t, o) for sub, (t, o) in
+                                             zip(self.subs, ANSWERS, strict=True)
+                                             if (t, o) in self.answers.expected])
 
     def _wait_ready(self, executor: Any) -> None:
         timeout_s = self.settings.ready_timeout_s
@@ -171,30 +163,22 @@ class RunnerNode(Node):
             self._publish(self.pub_clock, n.CLOCK_TOPIC, w.encode_clock(ns), ns)
             self._publish(self.pub_step, n.STEP_TOPIC, w.encode_step(
                 ns, StepCommand(reference, scenario.disturbance_at(t_s), k)), ns)
-            started = time.monotonic()
-            deadline, timed_out = started + cfg.watchdog_timeout_s, False
-            while missing := self.answers.missing(ns, timed_out):
-                executor.spin_once(timeout_sec=0.01 if cfg.command_grace_s else 0.05)
-                self._check_node_errors()  # a node that failed says so at once (latched info)
-                now = time.monotonic()
-                if (cfg.command_grace_s > 0 and not timed_out and now - started > cfg.command_grace_s
-                        and controller_silent(missing)):
-                    # the controller is silent: sim time goes on, the pump's watchdog decides
-                    timed_out = True
-                    self.n_command_timeouts += 1
-                    self._publish(self.pub_timeout, n.COMMAND_TIMEOUT_TOPIC,
-                                  w.encode_command_timeout(ns, k), ns)
-                    deadline = now + cfg.watchdog_timeout_s
-                    continue
-                if now > deadline:
-                    raise RunFailed(diagnose(k, h, cfg.watchdog_timeout_s, missing, lambda t:
-                                             self.count_publishers(self.resolve_topic_name(t))))
+            timed_out = await_answers(
+                executor, self.answers, k, h, cfg, check=self._check_node_errors,
+                on_timeout=functools.partial(self._command_timeout, ns, k),
+                publishers=lambda t: self.count_publishers(self.resolve_topic_name(t)))
             record = self.answers.record(ns, reference, timed_out)
             self.writer.add(record)
             self.live.add(record)  # the live view's derived channels (a no-op when it is off)
             self.answers.done(ns)
             if k % 500 == 0:
                 self._check_node_errors()
+
+    def _command_timeout(self, ns: int, k: int) -> None:
+        """The controller is silent: sim time goes on, the pump's watchdog decides."""
+        self.n_command_timeouts += 1
+        self._publish(self.pub_timeout, n.COMMAND_TIMEOUT_TOPIC, w.encode_command_timeout(ns, k),
+                      ns)
 
     def run(self, executor: Any) -> int:
         """The runner's body: wait for the nodes, run every step, finish; exit code."""

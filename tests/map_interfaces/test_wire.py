@@ -272,7 +272,7 @@ def test_every_topic_has_a_type_and_qos() -> None:
     from map_interfaces import names
 
     topics = {v for k, v in vars(names).items() if k.endswith("_TOPIC")}
-    assert topics == set(rc.TOPICS)
+    assert topics == set(rc.TOPICS) == set(rc.DECODERS)
 
 
 # --- the generic payload codec (payload_values / decode_payload) ----------------------------
