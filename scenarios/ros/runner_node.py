@@ -48,7 +48,7 @@ from scenarios.ros.lockstep import (
 )
 from scenarios.ros.recording import RunRecording
 
-#: The latched infos the runner decodes (readiness, token, scenario), by owner.
+#: The latched infos the runner decodes (readiness, token, scenario): topic -> owner.
 _INFOS = {n.PATIENT_INFO_TOPIC: n.PATIENT_NODE, n.CONTROLLER_INFO_TOPIC: n.CONTROLLER_NODE,
           n.ESTIMATOR_INFO_TOPIC: n.ESTIMATOR_NODE}
 #: Recorded only (latched event topics and the operator's requests).
