@@ -7,11 +7,14 @@ orchestration (``scenarios.ros``), the studies (``scenarios.studies``) and the u
 (``scenarios.cli``). A module may import its own floor and the floors below it, with two more
 rules: the two node packages never import each other, and the contract imports nothing of the
 project but itself. Every import is read from the source (also those inside functions).
+Beyond the floors, no modules import each other in a circle, not even within one floor
+(:func:`import_cycles`).
 """
 
 from __future__ import annotations
 
 import ast
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 import pytest
@@ -83,24 +86,95 @@ def known_modules() -> set[str]:
     return {module_name(p) for pkg in PACKAGES for p in (ROOT / pkg).rglob("*.py")}
 
 
-def broken_arrows() -> list[str]:
+def import_edges() -> Iterator[tuple[Path, int, str, str]]:
+    """``(file, line, module, imported module)`` for every import of a project module."""
     modules = known_modules()
-    bad = []
     for pkg in PACKAGES:
         for path in sorted((ROOT / pkg).rglob("*.py")):
             src = module_name(path)
             for line, name in project_imports(path):
                 dst = name if name in modules else name.rsplit(".", 1)[0]
-                if dst not in modules or dst == src:
-                    continue
-                why = violation(src, dst)
-                if why:
-                    bad.append(f"{path.relative_to(ROOT)}:{line}: {src} -> {dst}: {why}")
+                if dst in modules and dst != src:
+                    yield path, line, src, dst
+
+
+def broken_arrows() -> list[str]:
+    bad = []
+    for path, line, src, dst in import_edges():
+        why = violation(src, dst)
+        if why:
+            bad.append(f"{path.relative_to(ROOT)}:{line}: {src} -> {dst}: {why}")
     return bad
 
 
 def test_imports_run_one_way() -> None:
     assert broken_arrows() == []
+
+
+def import_cycles(edges: Iterable[tuple[str, str]]) -> list[list[str]]:
+    """The circles of an import graph: one per strongly connected component of more than one
+    module (Tarjan's algorithm), each as a path ``a -> b -> ... -> a`` through it."""
+    graph: dict[str, set[str]] = {}
+    for src, dst in edges:
+        graph.setdefault(src, set()).add(dst)
+        graph.setdefault(dst, set())
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    components = []
+
+    def connect(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        for w in sorted(graph[v]):
+            if w not in index:
+                connect(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while (w := stack.pop()) != v:
+                component.append(w)
+            components.append({v, *component})
+
+    for v in sorted(graph):
+        if v not in index:
+            connect(v)
+    return [_circle(graph, c) for c in components if len(c) > 1]
+
+
+def _circle(graph: dict[str, set[str]], component: set[str]) -> list[str]:
+    """The shortest circle through the first module of a strongly connected component
+    (breadth first; one exists, as every module of the component reaches every other)."""
+    start = min(component)
+    previous: dict[str, str] = {}
+    queue = [start]
+    for v in queue:
+        for w in sorted(graph[v] & component):
+            if w == start:
+                path = [v]
+                while path[-1] != start:
+                    path.append(previous[path[-1]])
+                return [*reversed(path), start]
+            if w not in previous:
+                previous[w] = v
+                queue.append(w)
+    raise AssertionError(f"{sorted(component)}: not strongly connected")
+
+
+def test_no_import_cycles() -> None:
+    where = {(src, dst): f"{path.relative_to(ROOT)}:{line}"
+             for path, line, src, dst in import_edges()}
+    found = [" -> ".join(c) + "  (" + ", ".join(where[e] for e in zip(c, c[1:], strict=False)) + ")"
+             for c in import_cycles(where)]
+    assert found == [], "modules importing each other in a circle:\n" + "\n".join(found)
+
+
+def test_the_cycle_check_finds_a_circle() -> None:
+    edges = [("a", "b"), ("b", "c"), ("c", "a"), ("c", "d"), ("d", "e"), ("x", "y"), ("y", "x")]
+    assert import_cycles(edges) == [["a", "b", "c", "a"], ["x", "y", "x"]]
+    assert import_cycles([("a", "b"), ("b", "c"), ("a", "c")]) == []
 
 
 @pytest.mark.parametrize(("src", "dst"), [

@@ -22,6 +22,8 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from scenarios.engine.formatting import jsonable
+
 
 @dataclass(frozen=True)
 class StepMetrics:
@@ -52,17 +54,8 @@ class RunMetrics:
     steps: list[StepMetrics] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, object]:
-        return {k: _jsonable(v) for k, v in asdict(self).items()}
-
-
-def _jsonable(obj: object) -> object:
-    if isinstance(obj, dict):
-        return {k: _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None  # JSON has no NaN: "not reached" is null
-    return obj
+        """The metrics as JSON values ("not reached", NaN, is null)."""
+        return dict(jsonable(asdict(self)))
 
 
 def _step_metrics(t: NDArray[np.float64], y: NDArray[np.float64], r0: float, r1: float,
@@ -171,7 +164,7 @@ class EstimationMetrics:
     tau_coverage_fraction: float
 
     def to_dict(self) -> dict[str, object]:
-        return {k: _jsonable(v) for k, v in asdict(self).items()}
+        return dict(jsonable(asdict(self)))
 
 
 def infusion_start_s(t_s: NDArray[np.float64], rate_ml_per_h: NDArray[np.float64],

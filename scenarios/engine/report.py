@@ -7,8 +7,9 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from lpv_controller_node.registry import display_name
+from scenarios.engine.formatting import md_table, sig
 from scenarios.engine.plots import Series, plot_comparison
-from scenarios.engine.results import format_value, read_manifest, read_timeseries
+from scenarios.engine.results import read_manifest, read_timeseries
 
 TABLE_METRICS = (
     ("mean_rise_time_s", "rise [s]"),
@@ -32,16 +33,14 @@ def run_label(manifest: dict[str, object]) -> str:
 
 def metrics_table(run_dirs: Sequence[Path]) -> str:
     """Markdown table of the key metrics of each run."""
-    head = "| run | " + " | ".join(h for _, h in TABLE_METRICS) + " |"
-    sep = "|---" * (len(TABLE_METRICS) + 1) + "|"
-    lines = [head, sep]
+    rows = []
     for d in run_dirs:
         manifest = read_manifest(d)
         mpath = d / "metrics.json"
         metrics = json.loads(mpath.read_text()) if mpath.exists() else {}
-        cells = [format_value(metrics.get(k), 3, "n/r") for k, _ in TABLE_METRICS]
-        lines.append(f"| {run_label(manifest)} `{d.name}` | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+        rows.append([f"{run_label(manifest)} `{d.name}`",
+                     *(sig(metrics.get(k), 3) for k, _ in TABLE_METRICS)])
+    return "\n".join(md_table(["run", *(h for _, h in TABLE_METRICS)], rows))
 
 
 def write_comparison(run_dirs: Sequence[str | Path], out_dir: str | Path,

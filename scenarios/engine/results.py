@@ -31,6 +31,7 @@ from lpv_controller_node.gain_grid import file_sha256
 from lpv_controller_node.step import gain_grid_path
 from map_interfaces.scenario import Scenario
 from scenarios.engine.closed_loop import StepRecord
+from scenarios.engine.formatting import md_table, sig
 from scenarios.engine.metrics import RunMetrics, compute_metrics, estimation_metrics
 from scenarios.engine.plots import Series, plot_run, scheduled_on_estimator
 
@@ -151,22 +152,14 @@ class ResultWriter:
             lines.append(f"- gain grid: `{m['gain_grid']['path']}` (sha256 "
                          f"{m['gain_grid']['sha256'][:12]})")
         if metrics is not None:
-            lines += ["", "| metric | value |", "|---|---|"]
-            lines += [f"| {k} | {format_value(v)} |" for k, v in metrics.to_dict().items() if k != "steps"]
+            lines += ["", *md_table(("metric", "value"), (
+                (k, sig(v, missing="not reached")) for k, v in metrics.to_dict().items()
+                if k != "steps"))]
             lines += ["", "![MAP and infusion](map_infusion.png)", "",
                       "![scheduling](scheduling.png)"]
             if (self.out_dir / "estimation.png").exists():
                 lines += ["", "![estimates vs truth](estimation.png)"]
         (self.out_dir / "summary.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
-
-
-def format_value(v: object, digits: int = 4, missing: str = "not reached") -> str:
-    """A metric for a Markdown table (``None``, JSON's NaN, shows as ``missing``)."""
-    if v is None:
-        return missing
-    if isinstance(v, float):
-        return f"{v:.{digits}g}"
-    return str(v)
 
 
 def read_timeseries(run_dir: str | Path) -> Series:

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,6 +34,7 @@ from typing import Any
 from map_interfaces.scenario import Scenario
 from map_interfaces.stamps import period_ns, s_to_stamp
 from scenarios.engine.closed_loop import StepRecord
+from scenarios.engine.formatting import jsonable
 from scenarios.engine.running_metrics import MetricsSoFar, RunningMetrics
 
 #: The shipped Foxglove layout (plots, state transitions, metrics table) for the default namespace.
@@ -104,9 +104,7 @@ class DerivedChannel:
 
     def encode(self, values: dict[str, Any]) -> bytes:
         """The JSON message of these fields from ``values`` (NaN and inf as null)."""
-        def plain(v: Any) -> Any:
-            return None if isinstance(v, float) and not math.isfinite(v) else v
-        return json.dumps({f: plain(values[f]) for f in self.fields}, allow_nan=False,
+        return json.dumps(jsonable({f: values[f] for f in self.fields}), allow_nan=False,
                           separators=(",", ":")).encode()
 
 

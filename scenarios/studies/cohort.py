@@ -41,6 +41,7 @@ from map_interfaces.errors import CohortError, ControlLawError, ControllerConfig
 from map_interfaces.scenario import Scenario, load_scenario, parse_scenario
 from map_patient_node.step import patient_coefficients
 from scenarios.engine.closed_loop import simulate
+from scenarios.engine.formatting import jsonable
 from scenarios.engine.law_options import with_law_params
 from scenarios.engine.metrics import compute_metrics, delay_jump_metrics, estimation_metrics
 from scenarios.studies.envelope import DesignEnvelope, design_envelope, exposure_flags
@@ -244,7 +245,7 @@ def run_task(scenario: Scenario, controller: str, grid: GainGrid | None, thash: 
     except (ValueError, ArithmeticError, ControlLawError) as exc:  # recorded, not fatal
         record.update(complete=False, error=f"{type(exc).__name__}: {exc}")
         values = {}
-    record["values"] = {k: (None if not math.isfinite(v) else v) for k, v in values.items()}
+    record["values"] = jsonable(values)  # NaN (not reached) as null
     record["elapsed_s"] = time.perf_counter() - t0
     return record
 

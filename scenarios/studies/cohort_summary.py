@@ -21,6 +21,7 @@ import pandas as pd
 from scipy.stats import norm
 
 from lpv_controller_node.registry import display_name
+from scenarios.engine.formatting import interval, jsonable, md_table, percent, sig
 from scenarios.studies.cohort import COMPARED_METRICS, MetricSpec
 from scenarios.studies.envelope import DesignEnvelope
 
@@ -132,37 +133,19 @@ def exposure_summary(df: pd.DataFrame, envelopes: Mapping[str, DesignEnvelope]) 
     return rows
 
 
-def _json_safe(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_json_safe(v) for v in obj]
-    if isinstance(obj, float | np.floating):
-        return float(obj) if math.isfinite(obj) else None
-    if isinstance(obj, np.integer | np.bool_):
-        return obj.item()
-    return obj
-
-
-def _f(v: float, digits: int = 3) -> str:
-    return "n/r" if not math.isfinite(v) else f"{v:.{digits}g}"
-
-
 def _ids(ids: Sequence[int], limit: int = 25) -> str:
     shown = ", ".join(str(i) for i in ids[:limit])
     return (shown + f", ... (+{len(ids) - limit})") if len(ids) > limit else (shown or "none")
 
 
 def win_table_md(results: Sequence[PairedResult]) -> list[str]:
-    lines = [f"| scenario | metric | controller | its median | PI median | n/r (it / PI) | "
-             f"beats PI | ties | win fraction [{CONFIDENCE:.0%} Wilson CI] |",
-             "|---|---|---|---|---|---|---|---|---|"]
-    for r in results:
-        lines.append(f"| {r.scenario} | {r.label}{' (higher better)' if r.higher_is_better else ''} | "
-                     f"{r.controller} | {_f(r.median)} | {_f(r.baseline_median)} | "
-                     f"{r.not_reached} / {r.baseline_not_reached} | {r.wins}/{r.n} | {r.ties} | "
-                     f"{r.win_fraction:.2f} [{r.ci_low:.2f}, {r.ci_high:.2f}] |")
-    return lines
+    return md_table(
+        ("scenario", "metric", "controller", "its median", "PI median", "n/r (it / PI)",
+         "beats PI", "ties", f"win fraction [{percent(CONFIDENCE)} Wilson CI]"),
+        [(r.scenario, f"{r.label}{' (higher better)' if r.higher_is_better else ''}",
+          r.controller, sig(r.median, 3), sig(r.baseline_median, 3),
+          f"{r.not_reached} / {r.baseline_not_reached}", f"{r.wins}/{r.n}", r.ties,
+          f"{r.win_fraction:.2f} [{r.ci_low:.2f}, {r.ci_high:.2f}]") for r in results])
 
 
 def all_paired(df: pd.DataFrame, baseline: str = "pi",
@@ -177,26 +160,26 @@ def all_paired(df: pd.DataFrame, baseline: str = "pi",
 
 def exposure_md(rows: Sequence[Mapping[str, Any]], envelopes: Mapping[str, DesignEnvelope]) -> list[str]:
     env = next(iter(envelopes.values()))
-    lines = [f"Design box: K in [{env.K_range_mmhg_h_per_ml[0]:g}, {env.K_range_mmhg_h_per_ml[1]:g}] "
-             f"mmHg h/ml, T in [{env.T_range_s[0]:g}, {env.T_range_s[1]:g}] s, tau in "
-             f"[{env.tau_range_s[0]:g}, {env.tau_range_s[1]:g}] s ({env.sources.get('box')}); rate "
+    lines = [f"Design box: K in {interval(env.K_range_mmhg_h_per_ml, 6)} "
+             f"mmHg h/ml, T in {interval(env.T_range_s, 6)} s, tau in "
+             f"{interval(env.tau_range_s, 6)} s ({env.sources.get('box')}); rate "
              f"bounds |dK/dt| <= {env.max_dK_dt_mmhg_h_per_ml_per_s:g} mmHg h/ml/s "
              f"({env.sources.get('dK_dt')}), |dT/dt| <= {env.max_dT_dt_s_per_s:g} s/s "
              f"({env.sources.get('dT_dt')}), |dtau/dt| <= {env.max_dtau_dt_s_per_s:g} s/s "
              f"({env.sources.get('dtau_dt')}). Rates are finite differences of the true K, T, tau "
              f"over one control period.", "",
-             "| scenario | controller | outside box (K / T / tau) | max abs dK/dt [mmHg h/ml/s] | "
-             "max abs dT/dt [s/s] | max abs dtau/dt [s/s] | runs over a rate bound (K / T / tau) |",
-             "|---|---|---|---|---|---|---|"]
-    for r in rows:
-        lines.append(
-            f"| {r['scenario']} | {r['controller']} | {len(r['outside_box_patients'])}/{r['n']} "
-            f"({len(r['outside_box_K_patients'])} / {len(r['outside_box_T_patients'])} / "
-            f"{len(r['outside_box_tau_patients'])}) | "
-            f"{r['max_abs_dK_dt_observed_mmhg_h_per_ml_per_s']:.3g} | "
-            f"{r['max_abs_dT_dt_observed_s_per_s']:.3g} | {r['max_abs_dtau_dt_observed_s_per_s']:.3g} | "
-            f"{r['exceeds_dK_dt_count']} / {r['exceeds_dT_dt_count']} / {r['exceeds_dtau_dt_count']} |")
-    lines.append("")
+             *md_table(("scenario", "controller", "outside box (K / T / tau)",
+                        "max abs dK/dt [mmHg h/ml/s]", "max abs dT/dt [s/s]", "max abs dtau/dt [s/s]",
+                        "runs over a rate bound (K / T / tau)"), [(
+                 r["scenario"], r["controller"],
+                 f"{len(r['outside_box_patients'])}/{r['n']} ({len(r['outside_box_K_patients'])} / "
+                 f"{len(r['outside_box_T_patients'])} / {len(r['outside_box_tau_patients'])})",
+                 f"{r['max_abs_dK_dt_observed_mmhg_h_per_ml_per_s']:.3g}",
+                 f"{r['max_abs_dT_dt_observed_s_per_s']:.3g}",
+                 f"{r['max_abs_dtau_dt_observed_s_per_s']:.3g}",
+                 f"{r['exceeds_dK_dt_count']} / {r['exceeds_dT_dt_count']} / "
+                 f"{r['exceeds_dtau_dt_count']}") for r in rows]),
+             ""]
     for r in rows:
         lines.append(f"- {r['scenario']} / {r['controller']}: patients outside the box: "
                      f"{_ids(r['outside_box_patients'])}; over a rate bound: "
@@ -292,10 +275,10 @@ def write_summary(df: pd.DataFrame, envelopes: Mapping[str, DesignEnvelope], out
                                   fig_dir / f"{figure_prefix}rates.png").name
     paired = all_paired(df)
     exposure = exposure_summary(df, envelopes)
-    doc = _json_safe({
+    doc = jsonable({
         "settings": dict(settings),
         "n_runs": len(df), "n_incomplete": int((~df["complete"]).sum()),
-        "interval": f"Wilson score interval, {CONFIDENCE:.0%}, on the paired win fraction "
+        "interval": f"Wilson score interval, {percent(CONFIDENCE)}, on the paired win fraction "
                     "(the controller strictly better than the PI on the same patient; ties are "
                     "not wins)",
         "paired": [asdict(r) for r in paired],

@@ -7,8 +7,8 @@ line comes from :class:`scenarios.studies.estimation.StudyResult`.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +23,7 @@ from matplotlib.patches import Patch  # noqa: E402
 from map_interfaces.estimation import EstimatorConfig  # noqa: E402
 from map_interfaces.scenario import load_scenario  # noqa: E402
 from scenarios.engine.closed_loop import simulate  # noqa: E402
+from scenarios.engine.formatting import fixed, md_table, percent  # noqa: E402
 from scenarios.engine.plots import plot_estimation  # noqa: E402
 from scenarios.studies.cohort import patient_scenario, series_of  # noqa: E402
 from scenarios.studies.estimation import (  # noqa: E402
@@ -51,13 +52,8 @@ def _ordered(rows: list[dict[str, Any]], scenarios: Sequence[str],
     return sorted(rows, key=key)
 
 
-def _f(v: float, digits: int = 1) -> str:
-    return "n/a" if v is None or not math.isfinite(v) else f"{v:.{digits}f}"
-
-
-def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
-    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header),
-            *("| " + " | ".join(r) + " |" for r in rows), ""]
+#: A number with fixed decimals (1 unless given), "n/a" where there is none.
+_f = partial(fixed, missing="n/a")
 
 
 def ablation_label(scenario: str) -> str:
@@ -67,7 +63,7 @@ def ablation_label(scenario: str) -> str:
 
 
 def accuracy_md(rows: Sequence[Mapping[str, Any]], label: Any = base_name) -> list[str]:
-    return _table(
+    return [*md_table(
         ("scenario", "controller", "n", "K err % med [p90]", "T err % med [p90]",
          "tau err s med [p90]", "cov K / T / tau", "conv K s (share)", "conv T s (share)",
          "conv tau s (share)"),
@@ -75,8 +71,9 @@ def accuracy_md(rows: Sequence[Mapping[str, Any]], label: Any = base_name) -> li
           f"{_f(r['K_med'])} [{_f(r['K_p90'])}]", f"{_f(r['T_med'])} [{_f(r['T_p90'])}]",
           f"{_f(r['tau_med'])} [{_f(r['tau_p90'])}]",
           f"{_f(r['K_cov'], 2)} / {_f(r['T_cov'], 2)} / {_f(r['tau_cov'], 2)}",
-          *(f"{_f(r[f'{p}_conv_s'], 0)} ({r[f'{p}_conv_share']:.0%})" for p in ("K", "T", "tau")))
-         for r in rows])
+          *(f"{_f(r[f'{p}_conv_s'], 0)} ({percent(r[f'{p}_conv_share'], missing='n/a')})"
+            for p in ("K", "T", "tau")))
+         for r in rows]), ""]
 
 
 def _against(r: Mapping[str, Any], tag: str) -> list[str]:
@@ -89,34 +86,34 @@ def _against(r: Mapping[str, Any], tag: str) -> list[str]:
 
 
 def cost_md(rows: Sequence[Mapping[str, Any]]) -> list[str]:
-    return _table(
+    return [*md_table(
         ("scenario", "controller", "n", "IAE oracle", "IAE estimate", "IAE ratio med [p90]",
          "overshoot % oracle / est", "< 65 mmHg s oracle / est (total)",
          "runs longer < 65 (max extra s)"),
         [(r["scenario"], r["controller"], str(r["n"]), _f(r["iae_oracle"], 0),
-          _f(r["iae_est"], 0), *_against(r, "")) for r in rows])
+          _f(r["iae_est"], 0), *_against(r, "")) for r in rows]), ""]
 
 
 def truth_md(rows: Sequence[Mapping[str, Any]]) -> list[str]:
     """The scenarios whose oracle has an error: estimate against the exact oracle (the truth)."""
-    return _table(
+    return [*md_table(
         ("scenario", "controller", "n", "IAE oracle (as shipped)", "IAE exact oracle",
          "IAE estimate", "exact / oracle med", "estimate / exact med [p90]",
          "overshoot % exact / est", "< 65 mmHg s exact / est (total)",
          "runs longer < 65 than exact (max extra s)"),
         [(r["scenario"], r["controller"], str(r["n"]), _f(r["iae_oracle"], 0),
           _f(r["iae_oracle_truth"], 0), _f(r["iae_est"], 0), _f(r["truth_over_oracle_med"], 3),
-          *_against(r, "_truth")) for r in rows if r["exact"]])
+          *_against(r, "_truth")) for r in rows if r["exact"]]), ""]
 
 
 def jump_md(rows: Sequence[Mapping[str, Any]]) -> list[str]:
-    return _table(
+    return [*md_table(
         ("case", "controller", "n", "true tau before -> after s (median)",
          "median abs err s: before / first 600 s / later", "re-converged (<= 10 s to the end)"),
         [(r["case"], r["controller"], str(r["n"]), f"{_f(r['tau_before'])} -> {_f(r['tau_after'])}",
           f"{_f(r['err_before'])} / {_f(r['err_first'])} / {_f(r['err_later'])}",
           f"{r['reconverged']}/{r['n']} runs, median {_f(r['reconverge_s'], 0)} s after the jump")
-         for r in rows])
+         for r in rows]), ""]
 
 
 def _box(ax: Any, groups: Sequence[tuple[str, np.ndarray]], ylabel: str) -> None:

@@ -22,6 +22,7 @@ from lpv_controller_node.registry import slug
 from map_interfaces.scenario import Scenario, load_scenario, shipped_scenario_dirs
 from map_interfaces.values import NO_COMMAND, NOT_SAMPLE_REJECTIONS
 from scenarios.engine.closed_loop import StepRecord, simulate
+from scenarios.engine.formatting import fixed, md_table
 from scenarios.engine.law_options import with_law_params
 
 FAULT_DIR = shipped_scenario_dirs()[1]
@@ -288,21 +289,9 @@ def run_fault_table(out_dir: str | Path, *, gain_grid: GainGrid | None = None,
             res = simulate(scenario, kind, gain_grid=gain_grid)
             outcomes.append(evaluate(scenario, kind, res.records))
     (out / "fault_table.json").write_text(json.dumps(
-        [{**asdict(o), "passed": o.passed} for o in outcomes], indent=2, default=_nan_null) + "\n")
+        [{**asdict(o), "passed": o.passed} for o in outcomes], indent=2) + "\n")
     (out / "fault_table.md").write_text(render_markdown(outcomes))
     return outcomes
-
-
-def _nan_null(v: object) -> object:
-    return None if isinstance(v, float) and math.isnan(v) else str(v)
-
-
-def _f(v: float) -> str:
-    return "-" if math.isnan(v) else f"{v:.2f}"
-
-
-def _s(v: float) -> str:
-    return "-" if math.isnan(v) else f"{v:.0f}"
 
 
 def render_markdown(outcomes: Sequence[FaultOutcome]) -> str:
@@ -316,20 +305,16 @@ def render_markdown(outcomes: Sequence[FaultOutcome]) -> str:
         "did not happen. Samples lost: steps missing from the CSV or (ros2) from the MCAP "
         "recording; commands missing: steps the controller did not answer (the pump decided).",
         "",
-        "| scenario | controller | path | detect [s] | fallback [s] | recover [s] "
-        "| MAP min-max [mmHg] | max rate [ml/h] | resync step [ml/h] | samples lost "
-        "| commands missing | alarms | pass |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for o in outcomes:
-        lines.append(
-            f"| {o.scenario} | {o.controller} | {o.path} | {_s(o.time_to_detect_s)} | "
-            f"{_s(o.time_to_fallback_s)} | {_s(o.time_to_recover_s)} | "
-            f"{o.map_true_min_mmhg:.1f}-{o.map_true_max_mmhg:.1f} | {o.max_rate_ml_per_h:.1f} | "
-            f"{_f(o.resync_jump_ml_per_h)} | {o.samples_lost} | {o.commands_missing} | "
-            f"{', '.join(o.alarms_raised) or 'none'} | "
-            f"{'PASS' if o.passed else 'FAIL'} |")
-    lines += ["", "## Expected behaviour and criteria", ""]
+        *md_table(("scenario", "controller", "path", "detect [s]", "fallback [s]", "recover [s]",
+                   "MAP min-max [mmHg]", "max rate [ml/h]", "resync step [ml/h]", "samples lost",
+                   "commands missing", "alarms", "pass"), [(
+            o.scenario, o.controller, o.path, fixed(o.time_to_detect_s, 0),
+            fixed(o.time_to_fallback_s, 0), fixed(o.time_to_recover_s, 0),
+            f"{o.map_true_min_mmhg:.1f}-{o.map_true_max_mmhg:.1f}", f"{o.max_rate_ml_per_h:.1f}",
+            fixed(o.resync_jump_ml_per_h, 2), o.samples_lost, o.commands_missing,
+            ", ".join(o.alarms_raised) or "none", "PASS" if o.passed else "FAIL")
+            for o in outcomes]),
+        "", "## Expected behaviour and criteria", ""]
     seen = set()
     for o in outcomes:
         if o.scenario in seen:

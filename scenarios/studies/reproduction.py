@@ -30,6 +30,7 @@ from lpv_controller_node.registry import display_name
 from map_interfaces.paper import TABLE_II
 from map_interfaces.scenario import Scenario, load_scenario
 from scenarios.engine.closed_loop import simulate
+from scenarios.engine.formatting import md_table, sig
 from scenarios.engine.plots import Series, plot_comparison, plot_disturbance
 from scenarios.studies.cohort import (
     COMPARED_METRICS,
@@ -47,6 +48,8 @@ from scenarios.studies.envelope import design_value
 ZERO_SSE_TOLERANCE_MMHG = 0.5
 NARROW_OVERSHOOT_PCT = 10.0
 GAMMA_MATCH_TOLERANCE = 0.05
+#: How a metric that was not reached (NaN) reads in the tables and claims.
+NOT_REACHED = "not reached"
 
 
 @dataclass(frozen=True)
@@ -119,12 +122,8 @@ class ClaimResult:
 def _side(side: str | float, values: Mapping[str, Mapping[str, float]], metric: str) -> tuple[float, str]:
     if isinstance(side, str):
         v = values[side].get(metric, math.nan)
-        return v, f"{side.upper()} {_fmt(v)}"
+        return v, f"{side.upper()} {sig(v, missing=NOT_REACHED)}"
     return float(side), f"{side:g}"
-
-
-def _fmt(v: float) -> str:
-    return "not reached" if not math.isfinite(v) else f"{v:.4g}"
 
 
 def evaluate_claim(spec: ClaimSpec, values: Mapping[str, Mapping[str, float]]) -> ClaimResult:
@@ -261,10 +260,9 @@ def reproduce(out_dir: str | Path, *, gain_grid_path: str | Path | None = None,
     if grid.certificate == "none":
         md += ["**Warning: this gain grid carries no certificate (`certificate: none`); the LPV "
                "results below are not those of a synthesized robust design.**", ""]
-    md += ["### Design parameters against Table II", "", "| quantity | paper (Table II) | ours | verdict |",
-           "|---|---|---|---|"]
     design_rows = design_claims(grid)
-    md += [f"| {q} | {p} | {o} | {v} |" for q, p, o, v in design_rows] + [""]
+    md += ["### Design parameters against Table II", "",
+           *md_table(("quantity", "paper (Table II)", "ours", "verdict"), design_rows), ""]
 
     extra = [("post_disturbance_iae_mmhg_s", "IAE after 1st disturbance [mmHg s]"),
              ("oscillation_crossings", "reference crossings"), ("max_infusion_ml_per_h", "peak rate [ml/h]"),
@@ -299,10 +297,9 @@ def reproduce(out_dir: str | Path, *, gain_grid_path: str | Path | None = None,
             md += ["No output disturbance in this scenario (d_o = 0); noise intensity "
                    f"{scenario.noise.intensity_mmhg2_s:g} mmHg^2 s.", ""]
         rows = [*TABLE_METRICS, *extra]
-        md += ["| metric | " + " | ".join(display_name(k) for k in controllers) + " |",
-               "|---" * (len(controllers) + 1) + "|"]
-        md += [f"| {label} | " + " | ".join(_fmt(values[c].get(k, math.nan)) for c in controllers)
-               + " |" for k, label in rows] + [""]
+        md += [*md_table(["metric", *(display_name(k) for k in controllers)], (
+            [label, *(sig(values[c].get(k, math.nan), missing=NOT_REACHED) for c in controllers)]
+            for k, label in rows)), ""]
         md += ["| paper's claim (paper's LPV vs PI) | measured | verdict |", "|---|---|---|"]
         for spec in CLAIMS:
             if spec.scenario == name:

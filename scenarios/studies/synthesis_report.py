@@ -6,14 +6,16 @@ closed-loop comparison and the cohort exposure table are simulated when the repo
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from lpv_controller_node.gain_grid import load_gain_grid
+from scenarios.engine.formatting import sig
+from scenarios.studies.two_dof_report import two_dof_sections
 
 
 def _heatmap(search: dict[str, Any], path: Path, title: str) -> None:
@@ -42,14 +44,8 @@ def _heatmap(search: dict[str, Any], path: Path, title: str) -> None:
     plt.close(fig)
 
 
-def fmt_g(x: Any, digits: int = 4, inf: str = "inf (not certified)") -> str:
-    """``x`` with ``digits`` significant digits; ``inf`` for a non-finite number, text as is."""
-    try:
-        v = float(x)
-    except (TypeError, ValueError):
-        return str(x)
-    return f"{v:.{digits}g}" if math.isfinite(v) else inf
-
+#: ``x`` with 4 significant digits (or ``digits``); a non-finite gamma is not certified.
+fmt_g = partial(sig, missing="inf (not certified)")
 
 WHOLE_BOX_PATH = "lpv_controller_node/data/whole_box_gain_grid.json"
 
@@ -167,8 +163,6 @@ def write_report(docs: Path, gains: str | None = None, workers: int | None = Non
               "(`gain_synthesis.lmi.lmi9_blocks`), which a test uses to check that (19) is the "
               "congruence of (9) used in the proof of Theorem 2.",
               ""]
-    from scenarios.studies.two_dof_report import two_dof_sections
-
     lines += two_dof_sections(docs, two_dof_cohorts, two_dof_patients)
     out = docs / "synthesis.md"
     out.write_text("\n".join(lines), encoding="utf-8")

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -21,20 +22,17 @@ from gain_synthesis.derived_bounds import derive_bounds
 from lpv_controller_node.two_dof_design import DEFAULT_TWO_DOF_DESIGN_PATH, load_two_dof_design
 from map_interfaces.scenario import load_scenario
 from scenarios.engine.closed_loop import simulate
+from scenarios.engine.formatting import interval, sig
 from scenarios.studies.cohort import DEFAULT_SCENARIOS, patient_scenario
-from scenarios.studies.synthesis_report import fmt_g
 from scenarios.studies.two_dof_coverage import run_coverage
 
 STATIC_PART = "synthesis_lpv_2dof.md"
 NEW, BASE, PAPER = "lpv-2dof", "pi", "lpv"
 
 
-def _g(x: Any, digits: int = 4) -> str:
-    return fmt_g(x, digits, inf="inf")
-
-
-def _iv(a: Sequence[float]) -> str:
-    return f"[{_g(a[0])}, {_g(a[1])}]"
+#: Significant digits (4 unless given) and intervals of them; "inf" where not finite.
+_g = partial(sig, missing="inf")
+_iv = partial(interval, missing="inf")
 
 
 def design_sections() -> list[str]:
