@@ -11,18 +11,21 @@ the controller sees):
 - whole run: IAE = integral |r - MAP| dt [mmHg s], fraction of time within ``target_band_mmhg`` of
   the reference, time below the hypotension threshold (65 mmHg) [s], total drug [ml], infusion
   variability = RMS of the rate change between samples [ml/h], and the number of samples the
-  controller was not in AUTO mode (alarms are added by the safety layer).
+  controller was not in AUTO mode (alarms are added by the safety layer). These are computed in
+  one place, :class:`scenarios.engine.running_metrics.RunningMetrics` (the live view's metrics
+  too): :func:`compute_metrics` adds the whole run to it and takes its snapshot.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
 
 from scenarios.engine.formatting import jsonable
+from scenarios.engine.running_metrics import RunningMetrics
 
 
 @dataclass(frozen=True)
@@ -90,11 +93,10 @@ def compute_metrics(t_s: NDArray[np.float64], map_true_mmhg: NDArray[np.float64]
     t = np.asarray(t_s, dtype=float)
     y = np.asarray(map_true_mmhg, dtype=float)
     r = np.asarray(reference_mmhg, dtype=float)
-    u = np.asarray(infusion_ml_per_h, dtype=float)
-    if t.size == 0:
-        nan = math.nan
-        return RunMetrics(nan, nan, nan, 0.0, nan, nan, nan, nan, 0, nan, nan, nan, nan)
-    err = np.abs(r - y)
+    whole_run = RunningMetrics(period_s, target_band_mmhg=target_band_mmhg,
+                               hypotension_threshold_mmhg=hypotension_threshold_mmhg)
+    whole_run.add_many(t, y, r, infusion_ml_per_h, mode)
+    w = whole_run.snapshot()
     steps: list[StepMetrics] = []
     change = np.flatnonzero(np.diff(r) != 0) + 1
     bounds = [0, *change.tolist(), t.size]
@@ -108,23 +110,24 @@ def compute_metrics(t_s: NDArray[np.float64], map_true_mmhg: NDArray[np.float64]
         finite = [v for v in vals if math.isfinite(v)]
         return float(np.mean(finite)) if finite else math.nan
 
-    non_auto = sum(1 for m in (mode or []) if m != "auto")
-    return RunMetrics(
-        iae_mmhg_s=float(np.sum(err) * period_s),
-        time_in_band_fraction=float(np.mean(err <= target_band_mmhg)),
-        time_below_hypotension_s=float(np.sum(y < hypotension_threshold_mmhg) * period_s),
-        total_drug_ml=float(np.sum(u) * period_s / 3600.0),
-        infusion_variability_ml_per_h=float(np.sqrt(np.mean(np.diff(u) ** 2))) if u.size > 1 else 0.0,
-        max_infusion_ml_per_h=float(np.max(u)),
-        map_min_mmhg=float(np.min(y)),
-        map_max_mmhg=float(np.max(y)),
-        non_auto_samples=non_auto,
+    metrics = RunMetrics(
+        iae_mmhg_s=w.iae_mmhg_s,
+        time_in_band_fraction=w.time_in_band_fraction,
+        time_below_hypotension_s=w.time_below_hypotension_s,
+        total_drug_ml=w.total_drug_ml,
+        infusion_variability_ml_per_h=w.infusion_variability_ml_per_h,
+        max_infusion_ml_per_h=w.max_infusion_ml_per_h,
+        map_min_mmhg=w.map_min_mmhg,
+        map_max_mmhg=w.map_max_mmhg,
+        non_auto_samples=w.non_auto_samples,
         mean_rise_time_s=_mean([s.rise_time_s for s in steps]),
         mean_settling_time_s=_mean([s.settling_time_s for s in steps]),
         max_overshoot_pct=max((s.overshoot_pct for s in steps), default=0.0),
         mean_steady_state_error_mmhg=_mean([s.steady_state_error_mmhg for s in steps]),
         steps=steps,
     )
+    # no rows at all: no overshoot to speak of either (NaN, as the other metrics of no rows)
+    return metrics if t.size else replace(metrics, max_overshoot_pct=math.nan)
 
 
 # --- the scheduling estimator -------------------------------------------------------------------

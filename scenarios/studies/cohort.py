@@ -44,6 +44,7 @@ from scenarios.engine.closed_loop import simulate
 from scenarios.engine.formatting import jsonable
 from scenarios.engine.law_options import with_law_params
 from scenarios.engine.metrics import compute_metrics, delay_jump_metrics, estimation_metrics
+from scenarios.engine.running_metrics import RunningMetrics
 from scenarios.studies.envelope import DesignEnvelope, design_envelope, exposure_flags
 from scheduling_estimator.estimator import source_fingerprint
 
@@ -188,8 +189,10 @@ def run_values(series: Mapping[str, np.ndarray], scenario: Scenario) -> dict[str
                              for k, v in m.to_dict().items() if k != "steps"}
     if scenario.disturbances:
         after = t >= min(d.start_s for d in scenario.disturbances)
-        out["post_disturbance_iae_mmhg_s"] = (float(np.sum(np.abs(r - y)[after]) * h) if after.any()
-                                              else math.nan)
+        window = RunningMetrics(h)  # the IAE from the first disturbance on
+        window.add_many(t[after], y[after], np.asarray(r)[after],
+                        np.asarray(series["infusion_ml_per_h"])[after])
+        out["post_disturbance_iae_mmhg_s"] = window.snapshot().iae_mmhg_s
     else:
         out["post_disturbance_iae_mmhg_s"] = math.nan
     out["oscillation_crossings"] = float(oscillation_crossings(t, y, r))
