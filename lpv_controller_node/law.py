@@ -24,6 +24,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+from map_interfaces.bounds import MAX_RATE_ML_PER_H
 from map_interfaces.errors import ControlLawError, ControllerConfigError, check_number
 from map_interfaces.values import ControllerMode
 
@@ -40,12 +41,13 @@ class PumpLimits:
     Parameters
     ----------
     max_rate_ml_per_h:
-        Upper rate limit [ml/h] (**default** 120 ml/h, DESIGN.md section 5). The lower limit is 0.
+        Upper rate limit u_max [ml/h] (**default** :data:`map_interfaces.bounds.MAX_RATE_ML_PER_H`,
+        DESIGN.md section 5). The lower limit is 0.
     max_slew_ml_per_h_per_s:
         Optional bound on the rate change between consecutive commands [ml/h per s].
     """
 
-    max_rate_ml_per_h: float = 120.0
+    max_rate_ml_per_h: float = MAX_RATE_ML_PER_H
     max_slew_ml_per_h_per_s: float | None = None
 
     def __post_init__(self) -> None:

@@ -20,6 +20,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from map_interfaces.bounds import T0_S, T_RANGE_S, TAU_MAX_S, TAU_RANGE_S, K_range_mmhg_h_per_ml
 from map_interfaces.errors import EstimatorConfigError, check_number
 
 #: Fields a scenario sets elsewhere (``control_period_s``, ``patient.baseline_map_mmhg``).
@@ -54,7 +55,8 @@ class EstimatorConfig:
     Model, bank and traps: docs/estimation.md. Parameters:
 
     - ``sample_period_s`` period h [s]; ``baseline_map_mmhg`` MAP_b of (22) [mmHg].
-    - Priors (Table I: k0 ~ U(0.1, 1) gives K 0.55 +- 0.26; law (24b) starts at T0 = 150 s):
+    - Priors (Table I: k0 ~ U(0.1, 1) gives K 0.55 +- 0.26; law (24b) starts at T0, the
+      patient's default offset :data:`map_interfaces.bounds.T0_S`):
       ``prior_K_mmhg_h_per_ml``, ``prior_K_sd_mmhg_h_per_ml``, ``prior_T_s``, ``prior_T_sd_s``,
       ``prior_bias_sd_mmhg`` (output disturbance d).
     - Parameter drifts: base random walks of ln K and ln T at full excitation
@@ -74,7 +76,8 @@ class EstimatorConfig:
       noise estimate (second differences of the MAP).
     - Excitation: ``excitation_rate_ml_per_h_per_s`` mean |dr/dt| that counts as full,
       ``excitation_memory_s`` its EWMA memory.
-    - Delay bank: hypotheses 0, ``delay_step_s``, ... up to ``delay_max_s`` [s]; drug-driven rise
+    - Delay bank: hypotheses 0, ``delay_step_s``, ... up to ``delay_max_s`` [s] (tau_max of
+      :mod:`map_interfaces.bounds`); drug-driven rise
       ``delay_rise_s_per_ml`` [s/ml] (law (24c) with u in ml/s gives ~1 s/ml), symmetric
       diffusion while infusing ``delay_diffusion_s2_per_s`` [s^2/s], jump probability per period
       ``delay_floor_probability``.
@@ -83,7 +86,8 @@ class EstimatorConfig:
       persisting level is a step of the output; ``frozen_samples`` bit-identical repeats are a
       frozen monitor; MAP outside ``plausible_map_mmhg`` is rejected.
     - Boxes: reported estimates are projected onto ``K_box_mmhg_h_per_ml``, ``T_box_s``,
-      ``tau_box_s`` (flagged); each hypothesis' parameters onto the wider physical limits
+      ``tau_box_s`` (flagged; default: the scheduling box of :mod:`map_interfaces.bounds`, the
+      box the ``lpv-2dof`` design certifies); each hypothesis' parameters onto the wider limits
       ``K_limits_mmhg_h_per_ml``, ``T_limits_s``.
     - ``infusion_threshold_ml_per_h`` rate at which the infusion counts as started;
       ``mix_every_n`` the bank transition, mixing, drifts and variance cap run every n periods.
@@ -93,7 +97,7 @@ class EstimatorConfig:
     baseline_map_mmhg: float = 70.0
     prior_K_mmhg_h_per_ml: float = 0.55
     prior_K_sd_mmhg_h_per_ml: float = 0.26
-    prior_T_s: float = 150.0
+    prior_T_s: float = T0_S
     prior_T_sd_s: float = 40.0
     prior_bias_sd_mmhg: float = 2.0
     K_drift_per_sqrt_s: float = 3.0e-4
@@ -117,7 +121,7 @@ class EstimatorConfig:
     excitation_rate_ml_per_h_per_s: float = 0.2
     excitation_memory_s: float = 300.0
     delay_step_s: float = 2.5
-    delay_max_s: float = 70.0
+    delay_max_s: float = TAU_MAX_S
     delay_rise_s_per_ml: float = 1.5
     delay_diffusion_s2_per_s: float = 0.02
     delay_floor_probability: float = 1.0e-6
@@ -126,9 +130,9 @@ class EstimatorConfig:
     max_gated_samples: int = 5
     frozen_samples: int = 5
     plausible_map_mmhg: tuple[float, float] = (20.0, 200.0)
-    K_box_mmhg_h_per_ml: tuple[float, float] = (0.043, 1.0)
-    T_box_s: tuple[float, float] = (100.0, 400.0)
-    tau_box_s: tuple[float, float] = (0.0, 70.0)
+    K_box_mmhg_h_per_ml: tuple[float, float] = K_range_mmhg_h_per_ml()
+    T_box_s: tuple[float, float] = T_RANGE_S
+    tau_box_s: tuple[float, float] = TAU_RANGE_S
     K_limits_mmhg_h_per_ml: tuple[float, float] = (0.02, 2.0)
     T_limits_s: tuple[float, float] = (50.0, 800.0)
     infusion_threshold_ml_per_h: float = 1.0

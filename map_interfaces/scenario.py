@@ -24,6 +24,7 @@ from typing import Annotated, Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from map_interfaces.bounds import MAX_RATE_ML_PER_H, T0_S, T_MAX_S, T_MIN_S, TAU_MAX_S
 from map_interfaces.errors import EstimatorConfigError, ScenarioError
 from map_interfaces.estimation import EstimatorConfig
 from map_interfaces.paper import TABLE_I_NOMINAL
@@ -83,11 +84,11 @@ class PatientSpec(_Model):
     coefficients: CoefficientsSpec = CoefficientsSpec()
     cohort_index: Annotated[int, Field(ge=0)] = 0
     baseline_map_mmhg: Annotated[float, Field(gt=0, le=200, allow_inf_nan=False)] = 70.0
-    T0_s: NonNeg = 150.0  # **default** offset of the T law (24b); 0 is the printed law
-    T_min_s: Positive = 100.0
-    T_max_s: Positive = 400.0
+    T0_s: NonNeg = T0_S  # **default** offset of the T law (24b); 0 is the printed law
+    T_min_s: Positive = T_MIN_S
+    T_max_s: Positive = T_MAX_S
     tau_law_rate_unit: Literal["ml_per_s", "ml_per_h"] = "ml_per_s"  # **default** unit in (24c)
-    tau_max_s: NonNeg | None = 70.0  # **default** saturation of tau
+    tau_max_s: NonNeg | None = TAU_MAX_S  # **default** saturation of tau
     delay_scale: Positive = 1.0
     delay_scale_changes: list[DelayScaleChange] = []
     constant_parameters: ConstantParametersSpec | None = None
@@ -263,7 +264,7 @@ class ExpectSpec(_Model):
 
 
 class LimitsSpec(_Model):
-    max_rate_ml_per_h: Positive = 120.0
+    max_rate_ml_per_h: Positive = MAX_RATE_ML_PER_H
     max_slew_ml_per_h_per_s: Positive | None = None
 
 
@@ -322,10 +323,11 @@ class PumpSpec(_Model):
     """The pump's own policy (the patient node stands in for the pump; map_patient_node.pump).
 
     Not used by the in-process loop, whose pump is ideal apart from injected faults.
-    **Defaults**: 120 ml/h, watchdog after 5 s of silence, then the safe rate of 20 ml/h.
+    **Defaults**: u_max (:data:`map_interfaces.bounds.MAX_RATE_ML_PER_H`), watchdog after 5 s of
+    silence, then the safe rate of 20 ml/h.
     """
 
-    max_rate_ml_per_h: Positive = 120.0
+    max_rate_ml_per_h: Positive = MAX_RATE_ML_PER_H
     watchdog_s: Positive = 5.0
     watchdog_action: Literal["safe_rate", "hold", "stop"] = "safe_rate"
     safe_rate_ml_per_h: NonNeg = 20.0
