@@ -10,10 +10,15 @@ answer is re-checked with numpy (:func:`gain_synthesis.certify.certify`).
 
 Entry points: :class:`BandSpec` (what one band must cover), :class:`BandProblem` (the compiled
 min-gamma / max-margin problem, a :class:`gain_synthesis.problem.Theorem2Problem`; DPP in lambda2,
-lambda3 and the integrator-channel scaling kappa), :func:`design_band` (search over (lambda2,
-lambda3, kappa) + certified solve), :func:`certify_gain` (analysis of a given gain),
+lambda3 and the integrator-channel scaling kappa), :func:`design_band` (compass search over the
+search point (lambda2, lambda3, kappa) of certified solves), :func:`certify_gain` (analysis of a
+given gain), :func:`recertify` (the numpy re-check of a finished design at its own search point),
 :func:`extend_band` (largest certified delay range of a shipped gain) and :func:`rho_margin`
 (largest certified gain-drift interval of a shipped gain).
+
+kappa, the integrator channel's small-gain scaling (kappa^2 is its multiplier), is a search
+variable like lambda2 and lambda3, not a property of the band: a :class:`BandDesign` records the
+searched (lambda2, lambda3, kappa) once, as its :attr:`BandDesign.point`.
 """
 
 from __future__ import annotations
@@ -21,18 +26,20 @@ from __future__ import annotations
 import itertools
 import math
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 import cvxpy as cp
 import numpy as np
 
+from gain_synthesis.certified import BAND_FALLBACK, CertifiedSolve, CertifiedSolver, SearchPoint
 from gain_synthesis.certify import Certificate, certify
+from gain_synthesis.compass import Axis, Task, compass_search
 from gain_synthesis.lmi import fill_lower
 from gain_synthesis.model import Scaling, delay_rate_factor
 from gain_synthesis.problem import Theorem2Problem
 from gain_synthesis.sampled_loop_lmi import LoopData, N, assemble_numpy, lmi_t2_blocks
+from map_interfaces.bounds import TAU_MAX_S
 
 #: gamma^2 = GAMMA2_SCALE * g, g the solver's variable (the sampled-loop gammas are O(10-1000)).
 GAMMA2_SCALE = 1.0e2
@@ -70,7 +77,6 @@ class BandSpec:
     nu_tau: float | None = 0.25
     h_s: float = 1.0
     weights: Weights = field(default_factory=Weights)
-    kappa: float = 1.0
     F_single: float = 2.0
 
     @property
@@ -131,12 +137,12 @@ class BandSetup:
 Vertex = tuple[LoopData, float, float]
 
 
-def vertex_data(b: BandSpec, kappa: Any = None, inv_kappa: Any = None,
+def vertex_data(b: BandSpec, kappa: Any, inv_kappa: Any = None,
                 lam_inv_kappa: tuple[Any, Any] = (None, None)) -> list[Vertex]:
     """(scaled loop data, sigma1, d sigma1 / dt') at the 8 vertices (theta1, rho, theta1').
 
-    ``kappa``, ``inv_kappa``, ``lam_inv_kappa``: cvxpy Parameters of the integrator-channel
-    scaling (default: the band's float ``kappa``, then Bc already holds 1/kappa).
+    ``kappa``: the integrator-channel scaling, a float (numpy; Bc then holds 1/kappa) or a cvxpy
+    Parameter with ``inv_kappa`` and ``lam_inv_kappa`` (lambda2/kappa, lambda3/kappa).
     """
     ts = b.time_scale_s
     lo, hi = b.theta1_range_per_s
@@ -147,13 +153,13 @@ def vertex_data(b: BandSpec, kappa: Any = None, inv_kappa: Any = None,
         A = np.array([[-ts * th1, 0.0], [-1.0, 0.0]])
         B1 = np.array([[0.0, ts], [1.0, 0.0]])
         hp = b.h_s / ts
-        Bc = np.array([[0.0], [hp if inv_kappa is not None else hp / b.kappa]])
+        Bc = np.array([[0.0], [hp if inv_kappa is not None else hp / kappa]])
         C1 = np.array([[0.0, w.phi_e * ts], [-w.phi_x, 0.0], [0.0, 0.0]])
         D11 = np.array([[0.0, 0.0], [w.phi_x, 0.0], [0.0, 0.0]])
         D12 = np.array([[0.0], [0.0], [w.psi / ts]])
         m = LoopData(A=A, rho=float(rho), B1=B1, Bc=Bc, C1=C1, D11=D11, D12=D12,
                      c2=np.array([[1.0, 0.0]]), tau_n=b.tau_n_s / ts, mu=b.mu_s / ts,
-                     h_q=b.h_q_s / ts, F=b.F, kappa=b.kappa if kappa is None else kappa,
+                     h_q=b.h_q_s / ts, F=b.F, kappa=kappa,
                      inv_kappa=inv_kappa, lam2_inv_kappa=lam_inv_kappa[0],
                      lam3_inv_kappa=lam_inv_kappa[1])
         sig = (th1 - c) / hr if hr > 0 else 0.0
@@ -252,77 +258,52 @@ class BandProblem(Theorem2Problem[BandValues, BandSetup]):
     def n_lmis(self) -> int:
         return 8
 
-    def set_scalings(self, lam2_scaled: float, lam3: float, kappa: float) -> None:
-        """Integrator-channel scaling kappa and the lambda / kappa Parameters for the next solve
-        (:meth:`solve` sets lambda2, lambda3 themselves)."""
+    def _set_search_variables(self, lambda2_scaled: float, lambda3: float,
+                              extra: tuple[float, ...]) -> None:
+        """The integrator-channel scaling kappa (``extra = (kappa,)``) and the lambda / kappa
+        Parameters for the next solve."""
+        if len(extra) != 1 or not extra[0] > 0:
+            raise ValueError(f"extra: the band form searches one more variable, kappa > 0, "
+                             f"got {extra!r}")
+        kappa = extra[0]
         self.kappa.value, self.inv_kappa.value = kappa, 1.0 / kappa
-        self.lam2_inv_kappa.value = lam2_scaled / kappa
-        self.lam3_inv_kappa.value = lam3 / kappa
+        self.lam2_inv_kappa.value = lambda2_scaled / kappa
+        self.lam3_inv_kappa.value = lambda3 / kappa
 
 
-def band_lmis(band: BandSpec, v: BandValues, lam2: float, lam3: float, gamma2: float
+def band_lmis(band: BandSpec, v: BandValues, point: SearchPoint, gamma2: float
               ) -> list[np.ndarray]:
-    """Numpy LMI matrices at the 8 vertices for the solver's variables (scaled lambda2)."""
+    """Numpy LMI matrices at the 8 vertices for the solver's variables at the search point
+    (lambda2 [s], lambda3, kappa)."""
+    lam2, lam3, kappa = point[0] / band.time_scale_s, point[1], point[2]
     out = []
-    for m, sig, sdot in vertex_data(band):
+    for m, sig, sdot in vertex_data(band, kappa):
         out.append(assemble_numpy(lmi_t2_blocks(m, v.P0 + sig * v.P1, sdot * v.P1, v.S, v.S3,
                                                 v.Q, v.R, v.U, v.Y, gamma2, lam2, lam3)))
     return out
 
 
-def certify_band(band: BandSpec, v: BandValues, lam2: float, lam3: float) -> Certificate:
-    """Numpy re-check of a band solution: the smallest gamma that passes at every vertex."""
+def certify_band(band: BandSpec, v: BandValues, point: SearchPoint) -> Certificate:
+    """Numpy re-check of a band solution at its search point (lambda2 [s], lambda3, kappa): the
+    smallest gamma that passes at every vertex."""
     positive = [v.P0 - v.P1, v.P0 + v.P1, v.S, v.S3, v.Q, v.R]
-    return certify(lambda g2: band_lmis(band, v, lam2, lam3, g2), positive, v.gamma2,
+    return certify(lambda g2: band_lmis(band, v, point, g2), positive, v.gamma2,
                    where="vertices", bisect_iters=60)
 
 
-@dataclass
-class BandSolver:
-    """Certified solve at (lambda2 [s], lambda3, kappa): the min-gamma problem, then the
-    max-margin problem at slightly larger gammas if its answer fails the numpy re-check."""
-
-    band: BandSpec
-    fixed_gain_scaled: np.ndarray | None = None
-    n_solves: int = 0
-
-    def __post_init__(self) -> None:
-        self._setup = BandSetup(self.band)
-        self._min_gamma = BandProblem(self._setup, self.fixed_gain_scaled)
-        self._max_margin: BandProblem | None = None
-
-    def _solve(self, p: BandProblem, lam2_s: float, lam3: float, kappa: float,
-               gamma2: float | None = None) -> Any:
-        p.set_scalings(lam2_s / self.band.time_scale_s, lam3, kappa)
-        self.n_solves += 1
-        return p.solve(lam2_s, lam3, gamma2)
-
-    def solve(self, lam2_s: float, lam3: float, kappa: float
-              ) -> tuple[float, BandValues | None, Certificate | None]:
-        l2 = lam2_s / self.band.time_scale_s
-        checked = replace(self.band, kappa=kappa)
-        res = self._solve(self._min_gamma, lam2_s, lam3, kappa)
-        if res.values is None:
-            return math.inf, None, None
-        c = certify_band(checked, res.values, l2, lam3)
-        if c.ok:
-            return c.gamma, res.values, c
-        for factor in (1.05, 1.3, 2.0):
-            if self._max_margin is None:
-                self._max_margin = BandProblem(self._setup, self.fixed_gain_scaled,
-                                               fixed_gamma=True)
-            r = self._solve(self._max_margin, lam2_s, lam3, kappa,
-                            res.values.gamma2 * factor * factor)
-            if r.values is not None and r.margin > 0:
-                c = certify_band(checked, r.values, l2, lam3)
-                if c.ok:
-                    return c.gamma, r.values, c
-        return math.inf, None, None
+def band_solver(band: BandSpec, fixed_gain_scaled: np.ndarray | None = None
+                ) -> CertifiedSolver[BandValues]:
+    """The certified solver of one band (:data:`gain_synthesis.certified.BAND_FALLBACK`);
+    ``fixed_gain_scaled`` (1 x 2): analysis of a given gain."""
+    setup = BandSetup(band)
+    return CertifiedSolver(lambda fixed_gamma: BandProblem(setup, fixed_gain_scaled, fixed_gamma),
+                           lambda v, point: certify_band(band, v, point), BAND_FALLBACK)
 
 
 @dataclass(frozen=True)
 class BandDesign:
-    """A certified band: lambdas, kappa, gamma, the normalized gain and the certificate."""
+    """A certified band: the search point (lambda2, lambda3, kappa), gamma, the normalized gain
+    and the certificate. ``kappa`` is recorded here only (not in the band)."""
 
     band: BandSpec
     lambda2_s: float
@@ -334,41 +315,23 @@ class BandDesign:
     certificate: Certificate | None
     n_solves: int
     elapsed_s: float
+    path: str = "failed"             # the certified solve's path (CertifiedSolve.path)
+
+    @property
+    def point(self) -> SearchPoint:
+        """The searched (lambda2 [s], lambda3, kappa) of the certificate."""
+        return (self.lambda2_s, self.lambda3, self.kappa)
 
 
-SearchPoint = tuple[float, float, float]   # (lambda2 [s], lambda3, kappa)
+def recertify(d: BandDesign) -> Certificate:
+    """The numpy re-check of a finished design's variables at its own search point."""
+    if d.values is None:
+        raise ValueError(f"{d.band.name}: no certified variables to re-check")
+    return certify_band(d.band, d.values, d.point)
 
 
-def compass_search_3d(solve: Callable[[float, float, float], tuple[float, Any, Any]],
-                      start: list[SearchPoint], steps: SearchPoint, iterations: int = 8
-                      ) -> tuple[SearchPoint, float, Any]:
-    """Best of ``start``, then compass search in (log lambda2, lambda3, log kappa), halving the
-    steps when no neighbour improves. (:func:`gain_synthesis.search.compass_search` is the 2-D
-    (lambda2, lambda3) search of the gridded design; this form has the third axis kappa.)"""
-    cache: dict[tuple[float, float, float], tuple[float, Any]] = {}
-
-    def ev(p: SearchPoint) -> tuple[SearchPoint, float, Any]:
-        key = (round(math.log(p[0]), 9), round(p[1], 9), round(math.log(p[2]), 9))
-        if key not in cache:
-            g, v, c = solve(*p)
-            cache[key] = (g, (v, c))
-        return p, cache[key][0], cache[key][1]
-
-    best = min((ev(p) for p in start), key=lambda q: q[1])
-    s2, s3, sk = steps
-    for _ in range(iterations):
-        if not math.isfinite(best[1]):
-            break
-        p = best[0]
-        cand = [ev((p[0] * math.exp(d2 * s2), p[1] + d3 * s3, p[2] * math.exp(dk * sk)))
-                for d2, d3, dk in ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1),
-                                   (0, 0, -1))]
-        c = min(cand, key=lambda q: q[1])
-        if c[1] < best[1]:
-            best = c
-        else:
-            s2, s3, sk = s2 / 2, s3 / 2, sk / 2
-    return best
+#: The band's search axes: lambda2 [s] and kappa in log, lambda3 linear.
+BAND_AXES = (Axis("lambda2_s", log=True), Axis("lambda3"), Axis("kappa", log=True))
 
 
 def start_points(band: BandSpec) -> tuple[list[SearchPoint], SearchPoint]:
@@ -376,36 +339,43 @@ def start_points(band: BandSpec) -> tuple[list[SearchPoint], SearchPoint]:
     {-0.25, 0, 0.25}, kappa in {0.1, 1, 10}; and the first compass steps."""
     ts = band.time_scale_s
     l2 = [float(v) for v in np.geomspace(0.5 * ts, 20.0 * ts, 4)]
-    pts = [(a, b, k) for a in l2 for b in (-0.25, 0.0, 0.25) for k in (0.1, 1.0, 10.0)]
+    pts: list[SearchPoint] = [(a, b, k) for a in l2 for b in (-0.25, 0.0, 0.25)
+                              for k in (0.1, 1.0, 10.0)]
     return pts, (math.log(40.0) / 6, 0.125, math.log(10.0) / 2)
 
 
-def _design(band: BandSpec, solver: BandSolver, start: list[SearchPoint], steps: SearchPoint,
-            iterations: int, t0: float, gain: np.ndarray | None) -> BandDesign:
-    p, g, (v, c) = compass_search_3d(solver.solve, start, steps, iterations)
+def _design(band: BandSpec, solver: CertifiedSolver[BandValues], start: list[SearchPoint],
+            steps: SearchPoint, iterations: int, t0: float, gain: np.ndarray | None
+            ) -> BandDesign:
+    def evaluate(tasks: list[Task]) -> list[CertifiedSolve[BandValues]]:
+        return [solver.solve(point) for _track, point in tasks]
+
+    found = compass_search(evaluate, BAND_AXES, start, steps, iterations)[None]
+    p, best = found.best_at, found.best
+    v = best.values
     if v is None:
         kn = np.full(2, math.nan) if gain is None else gain
         return BandDesign(band, p[0], p[1], p[2], math.inf, kn, None, None, solver.n_solves,
                           time.perf_counter() - t0)
     kn = (gain_to_normalized(v.Y @ np.linalg.inv(v.U), band) if gain is None
           else np.asarray(gain, float))
-    return BandDesign(band, p[0], p[1], p[2], g, kn, v, c, solver.n_solves,
-                      time.perf_counter() - t0)
+    return BandDesign(band, p[0], p[1], p[2], best.gamma, kn, v, best.certificate,
+                      solver.n_solves, time.perf_counter() - t0, best.path)
 
 
 def design_band(band: BandSpec, iterations: int = 8) -> BandDesign:
     """Min-gamma Theorem 2 design of one band (lambda2, lambda3, kappa searched), certified."""
     t0 = time.perf_counter()
     start, steps = start_points(band)
-    return _design(band, BandSolver(band), start, steps, iterations, t0, None)
+    return _design(band, band_solver(band), start, steps, iterations, t0, None)
 
 
 def certify_gain(band: BandSpec, gain_normalized: np.ndarray,
                  start: list[SearchPoint] | None = None, iterations: int = 8) -> BandDesign:
-    """Certificate of a given normalized gain on ``band`` (analysis: Y := Kn U; the lambdas and
-    kappa searched from ``start``, then from the default grid if that fails)."""
+    """Certificate of a given normalized gain on ``band`` (analysis: Y := Kn U; the search point
+    searched from ``start``, then from the default grid if that fails)."""
     t0 = time.perf_counter()
-    solver = BandSolver(band, fixed_gain_scaled=gain_from_normalized(gain_normalized, band))
+    solver = band_solver(band, fixed_gain_scaled=gain_from_normalized(gain_normalized, band))
     pts, steps = start_points(band)
     gain = np.asarray(gain_normalized, float)
     d = _design(band, solver, start or pts, steps, iterations, t0, gain)
@@ -415,11 +385,10 @@ def certify_gain(band: BandSpec, gain_normalized: np.ndarray,
 
 
 def extend_band(d: BandDesign, dln_theta2_range_per_s: tuple[float, float],
-                tau_max_s: float = 70.0, bisections: int = 6) -> BandDesign:
+                tau_max_s: float = TAU_MAX_S, bisections: int = 6) -> BandDesign:
     """The certificate of the band's gain on the largest delay range [tau_lo, tau_hi*] (tau_hi*
     up to ``tau_max_s``, bisection), the rho range widened to the window tau_hi* + h."""
     b = d.band
-    start = [(d.lambda2_s, d.lambda3, d.kappa)]
 
     def spec(tau_hi_s: float) -> BandSpec:
         w = tau_hi_s + b.h_s
@@ -428,16 +397,15 @@ def extend_band(d: BandDesign, dln_theta2_range_per_s: tuple[float, float],
                        rho_range=(math.exp(min(lo, 0.0) * w), math.exp(max(hi, 0.0) * w)))
 
     lo, hi = b.tau_range_s[1], tau_max_s
-    best = certify_gain(spec(lo), d.gain_normalized, start)
+    best = certify_gain(spec(lo), d.gain_normalized, [d.point])
     if not math.isfinite(best.gamma):
         return d
-    top = certify_gain(spec(hi), d.gain_normalized,
-                       [(best.lambda2_s, best.lambda3, best.kappa)])
+    top = certify_gain(spec(hi), d.gain_normalized, [best.point])
     if math.isfinite(top.gamma):
         return top
     for _ in range(bisections):
         mid = 0.5 * (lo + hi)
-        m = certify_gain(spec(mid), d.gain_normalized, [(best.lambda2_s, best.lambda3, best.kappa)])
+        m = certify_gain(spec(mid), d.gain_normalized, [best.point])
         if math.isfinite(m.gamma):
             lo, best = mid, m
         else:
@@ -450,11 +418,10 @@ def rho_margin(d: BandDesign, bisections: int = 6) -> tuple[float, float]:
     gain: an error of K by a factor inside it keeps the certificate (out-of-box K policy)."""
     b = d.band
     lo_c, hi_c = 1.0, 4.0
-    start = [(d.lambda2_s, d.lambda3, d.kappa)]
     for _ in range(bisections):
         mid = math.sqrt(lo_c * hi_c)
         wide = replace(b, rho_range=(b.rho_range[0] / mid, b.rho_range[1] * mid))
-        if math.isfinite(certify_gain(wide, d.gain_normalized, start, iterations=4).gamma):
+        if math.isfinite(certify_gain(wide, d.gain_normalized, [d.point], iterations=4).gamma):
             lo_c = mid
         else:
             hi_c = mid

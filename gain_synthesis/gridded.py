@@ -28,6 +28,7 @@ from typing import Any
 import cvxpy as cp
 import numpy as np
 
+from gain_synthesis.certified import GRIDDED_DESIGN_FALLBACK, CertifiedSolver, FallbackPolicy
 from gain_synthesis.certify import Certificate, certify
 from gain_synthesis.lmi import assemble_numpy, fill_lower, lmi19_blocks
 from gain_synthesis.model import (
@@ -256,3 +257,14 @@ def certify_on_grid(setup: Theorem2Setup, v: VariableValues, lam2_s: float, lam3
     return certify(lambda g2: lmi_matrices(setup, v, g2, lam2_s, lam3, pts, gain_override),
                    positive_matrices(setup, v, pts), v.gamma2, n_points=len(pts), tol=tol,
                    bisect_iters=bisect_iters)
+
+
+def gridded_solver(setup: Theorem2Setup, fixed_gains: dict[Rho, np.ndarray] | None = None,
+                   policy: FallbackPolicy = GRIDDED_DESIGN_FALLBACK
+                   ) -> CertifiedSolver[VariableValues]:
+    """The certified solver of LMI (19) on the design grid of ``setup`` (``fixed_gains``: rho ->
+    scaled gain, analysis of given gains, re-checked with those gains)."""
+    return CertifiedSolver(
+        lambda fixed_gamma: GriddedProblem(setup, fixed_gamma=fixed_gamma, fixed_gains=fixed_gains),
+        lambda v, point: certify_on_grid(setup, v, point[0], point[1], gain_override=fixed_gains),
+        policy)

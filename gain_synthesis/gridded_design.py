@@ -3,8 +3,9 @@
 Per variant (DESIGN.md section 4, issue 4):
 
 1. (lambda2, lambda3) search on a coarse design grid (:func:`gain_synthesis.search.lambda_search`);
-2. LMI (19) on the design grid at the best lambdas; numpy re-check; if the solver answer does not
-   certify, a fixed-gamma max-margin bisection (fallback path);
+2. LMI (19) on the design grid at the best lambdas, the one certified solve
+   (:class:`gain_synthesis.certified.CertifiedSolver`): numpy re-check; if the solver answer does
+   not certify, a fixed-gamma max-margin bisection (policy ``GRIDDED_DESIGN_FALLBACK``);
 3. design gains K = Y U^-1 at the nodes (scaled back to physical units, x_e in mmHg s);
 4. implementation gains: the LMI puts a large negative gain on the filter state u (filter pole
    near -Omega |k_u|), which the 1 s sampled controller cannot realize. The shipped gain is the
@@ -28,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from gain_synthesis.certified import GRIDDED_SHIPPED_FALLBACK, NO_FALLBACK, CertifiedSolver
 from gain_synthesis.certify import Certificate, not_certified
 from gain_synthesis.config import SynthesisConfig, parse_config
 from gain_synthesis.gain_file import (
@@ -44,16 +46,15 @@ from gain_synthesis.gain_file import (
     provenance,
 )
 from gain_synthesis.gridded import (
-    GriddedProblem,
     Rho,
     Theorem2Setup,
     VariableValues,
     Variant,
     certify_on_grid,
+    gridded_solver,
 )
 from gain_synthesis.model import gain_from_physical, gain_to_physical
 from gain_synthesis.paramdep import eval_param, make_grid
-from gain_synthesis.problem import SolveOutcome
 from gain_synthesis.search import PAPER_LAMBDAS, SearchResult, lambda_search
 from lpv_controller_node.gain_grid import GainGrid
 
@@ -67,99 +68,48 @@ class DesignResult:
     lambda3: float
     certificate: Certificate
     solver_status: str
-    path: str  # "min-gamma" or "fixed-gamma-bisection"
+    path: str  # "min-gamma", "fixed-gamma-bisection" or "failed" (CertifiedSolve.path)
     design_gains: dict[Rho, np.ndarray]
     solve_time_s: float
 
 
 def solve_design(setup: Theorem2Setup, lam2: float, lam3: float, fallback: bool = True,
-                 problem: GriddedProblem | None = None) -> DesignResult:
-    """Min-gamma solve of (19); fall back to the fixed-gamma bisection if it does not certify.
+                 solver: CertifiedSolver[VariableValues] | None = None) -> DesignResult:
+    """Certified solve of (19) on the design grid (:func:`gain_synthesis.gridded.gridded_solver`,
+    policy :data:`gain_synthesis.certified.GRIDDED_DESIGN_FALLBACK`; none if not ``fallback``).
 
-    Pass a compiled ``problem`` (same setup) to re-solve without recompiling.
+    Pass a ``solver`` (same setup) to re-solve its compiled problems without recompiling.
     """
-    t0 = time.perf_counter()
-    pr = problem if problem is not None else GriddedProblem(setup)
-    r = pr.solve(lam2, lam3)
-    path = "min-gamma"
-    cert = None
-    values = r.values
-    if values is not None and r.outcome is not SolveOutcome.INFEASIBLE:
-        cert = certify_on_grid(setup, values, lam2, lam3)
-    if (cert is None or not cert.ok) and fallback:
-        path = "fixed-gamma-bisection"
-        values, cert = bisect_fixed_gamma(setup, lam2, lam3)
-    dt = time.perf_counter() - t0
+    sv = solver if solver is not None else gridded_solver(setup)
+    r = sv.solve((lam2, lam3), policy=None if fallback else NO_FALLBACK)
     gains: dict[Rho, np.ndarray] = {}
-    if values is not None and cert is not None and cert.ok:
+    if r.values is not None:
         deps = setup.var_deps()
         for _i, rho, s in setup.points():
-            U = eval_param(values.U, deps["U"], s)
-            Y = eval_param(values.Y, deps["Y"], s)
+            U = eval_param(r.values.U, deps["U"], s)
+            Y = eval_param(r.values.Y, deps["Y"], s)
             gains[rho] = gain_to_physical(Y @ np.linalg.inv(U), setup.scaling, setup.constants)
-    if cert is None:
-        cert = not_certified(len(setup.points()))
-    return DesignResult(setup.variant.value, lam2, lam3, cert, r.status[:80], path, gains, dt)
-
-
-def bisect_fixed_gamma(setup: Theorem2Setup, lam2: float, lam3: float,
-                       gamma_lo: float = 1.0, gamma_hi: float = 1e5, iters: int = 14,
-                       fixed_gains: dict[Rho, np.ndarray] | None = None
-                       ) -> tuple[VariableValues | None, Certificate]:
-    """Fallback: bisection on gamma of the max-margin feasibility problem, numpy-certified."""
-    pr = GriddedProblem(setup, fixed_gamma=True, fixed_gains=fixed_gains)
-    best_vals: VariableValues | None = None
-    best_cert: Certificate | None = None
-    lo, hi = math.log(gamma_lo), math.log(gamma_hi)
-    for _ in range(iters):
-        mid = 0.5 * (lo + hi)
-        g = math.exp(mid)
-        r = pr.solve(lam2, lam3, gamma2=g * g)
-        ok = False
-        if r.values is not None and r.margin > 0:
-            c = certify_on_grid(setup, r.values, lam2, lam3, gain_override=fixed_gains)
-            if c.ok:
-                ok = True
-                if best_cert is None or c.gamma < best_cert.gamma:
-                    best_vals, best_cert = r.values, c
-        if ok:
-            hi = mid
-        else:
-            lo = mid
-    if best_cert is None:
-        best_cert = not_certified(len(setup.points()), gamma_hi**2)
-    return best_vals, best_cert
+    cert = r.certificate if r.certificate is not None else not_certified(len(setup.points()))
+    return DesignResult(setup.variant.value, lam2, lam3, cert, r.solver_status[:80], r.path, gains,
+                        r.elapsed_s)
 
 
 def certify_shipped(cfg: SynthesisConfig, setup: Theorem2Setup, gains: dict[Rho, np.ndarray],
                     lam2: float, lam3: float) -> dict[str, Any]:
-    """Certificate of given gains at the design points and on a fine grid (interpolated gains)."""
+    """Certificate of given gains at the design points and on a fine grid (interpolated gains);
+    policy :data:`gain_synthesis.certified.GRIDDED_SHIPPED_FALLBACK`."""
     sc, c = setup.scaling, setup.constants
     scaled = {rho: gain_from_physical(k, sc, c) for rho, k in gains.items()}
     t0 = time.perf_counter()
-    pr = GriddedProblem(setup, fixed_gains=scaled)
-    r = pr.solve(lam2, lam3)
+    r = gridded_solver(setup, fixed_gains=scaled, policy=GRIDDED_SHIPPED_FALLBACK).solve((lam2, lam3))
     out: dict[str, Any] = {"method": "LMI (19) with Y = K U (Theorem 1, closed loop substituted)",
-                           "lambda2_s": lam2, "lambda3": lam3, "solver_status": r.status[:80]}
-    values = r.values
-    cert = None if values is None else certify_on_grid(setup, values, lam2, lam3,
-                                                       gain_override=scaled)
-    out["path"] = "min-gamma"
-    if cert is None or not cert.ok:
-        out["path"] = "fixed-gamma-bisection"
-        values, cert = None, None
-        if r.values is not None and math.isfinite(r.values.gamma2) and r.values.gamma2 > 0:
-            # bracket around the solver's (uncertified) gamma first: 7 solves instead of 14
-            g0 = math.sqrt(r.values.gamma2)
-            values, cert = bisect_fixed_gamma(setup, lam2, lam3, gamma_lo=0.95 * g0,
-                                              gamma_hi=4.0 * g0, iters=7, fixed_gains=scaled)
-        if cert is None or not cert.ok:
-            values, cert = bisect_fixed_gamma(setup, lam2, lam3, fixed_gains=scaled)
-    if values is None:
+                           "lambda2_s": lam2, "lambda3": lam3,
+                           "solver_status": r.solver_status[:80], "path": r.path}
+    if r.values is None or r.certificate is None:
         out.update(design_points={"outcome": "solver_failed", "gamma": "inf"},
                    fine_grid={"outcome": "not_run"})
         return out
-    out["design_points"] = certificate_summary(cert)
+    out["design_points"] = certificate_summary(r.certificate)
     nf = cfg.model.verification.fine_grid_points
     fine = make_grid(cfg.box, (nf, nf, 1))
     grid = build_gain_grid(cfg, gains, setup, "none", {}, {}, {})
@@ -170,7 +120,7 @@ def certify_shipped(cfg: SynthesisConfig, setup: Theorem2Setup, gains: dict[Rho,
         key = (rho[0], rho[1], setup.grid.axes[2][0])
         pts.append(key)
         over[key] = gain_from_physical(g, sc, c)
-    fc = certify_on_grid(setup, values, lam2, lam3, points=pts, gain_override=over)
+    fc = certify_on_grid(setup, r.values, lam2, lam3, points=pts, gain_override=over)
     out["fine_grid"] = {**certificate_summary(fc), "points_per_parameter": nf,
                         "note": "interpolated gains; same P~(rho), S~, U(rho) functions"}
     out["time_s"] = time.perf_counter() - t0
@@ -315,12 +265,12 @@ def _design_variant(task: tuple[dict[str, Any], str, SearchResult]
     setup = cfg.setup(Variant(v))
     ranked = sorted((p for p in s.points if math.isfinite(p.gamma)), key=lambda p: p.gamma)
     design: DesignResult | None = None
-    problem = GriddedProblem(setup)  # compiled once, re-solved for each lambda pair
+    solver = gridded_solver(setup)  # compiled once, re-solved for each lambda pair
     for p in ranked[:4]:  # best search points first; the design grid may need another
-        design = solve_design(setup, p.lambda2_s, p.lambda3, problem=problem)
+        design = solve_design(setup, p.lambda2_s, p.lambda3, solver=solver)
         if design.certificate.ok:
             break
-    paper_design = solve_design(setup, *PAPER_LAMBDAS, fallback=False, problem=problem)
+    paper_design = solve_design(setup, *PAPER_LAMBDAS, fallback=False, solver=solver)
     entry: dict[str, Any] = {"search": search_summary(s)}
     entry["paper_lambdas_on_design_grid"] = {
         "outcome": paper_design.certificate.outcome.value,

@@ -2,7 +2,7 @@
 
 Steps:
 
-1. (lambda2, lambda3) compass search (:func:`gain_synthesis.search.compass_search`) of the
+1. (lambda2, lambda3) compass search (:func:`gain_synthesis.compass.compass_search`) of the
    polytopic LMI (19) with one constant gain (Y, U constant; P~ affine in theta);
 2. design gain K = Y U^-1 and its quasi-static implementation gain (k_u = 0, see
    :func:`gain_synthesis.gain_file.implementation_gain`) if ``reduce_filter_gain``;
@@ -13,7 +13,8 @@ Steps:
    table is the constant gain at every node (exact everywhere under multilinear interpolation).
 
 Every solver answer is re-checked with numpy; an answer that fails the re-check falls back to the
-max-margin problem at a slightly larger gamma.
+max-margin problem at a slightly larger gamma (:class:`gain_synthesis.certified.CertifiedSolver`,
+policy ``POLYTOPIC_FALLBACK``).
 """
 
 from __future__ import annotations
@@ -26,7 +27,15 @@ from typing import Any
 
 import numpy as np
 
-from gain_synthesis.certify import Certificate
+from gain_synthesis.certified import POLYTOPIC_FALLBACK, CertifiedSolve, CertifiedSolver
+from gain_synthesis.compass import (
+    LAMBDA_AXES,
+    CompassResult,
+    Task,
+    compass_search,
+    grid,
+    lambda_steps,
+)
 from gain_synthesis.config import SynthesisConfig
 from gain_synthesis.gain_file import (
     IMPLEMENTATION_RULE,
@@ -53,73 +62,40 @@ from gain_synthesis.polytopic import (
     random_interior_pairs,
     theta_region,
 )
-from gain_synthesis.problem import SolveOutcome
-from gain_synthesis.search import CompassResult, Task, compass_search, lambda_axes
+from gain_synthesis.search import lambda_axes
 from lpv_controller_node.gain_grid import GainGrid
 from map_interfaces.errors import GainGridError
 
-FALLBACK_GAMMA_FACTORS = (1.02, 1.1, 1.5)
-
-
-@dataclass(frozen=True)
-class PolytopicSolve:
-    """A numpy-certified polytopic solve at one lambda pair (gamma = inf if not certified)."""
-
-    lambda2_s: float
-    lambda3: float
-    gamma: float
-    values: PolyValues | None
-    certificate: Certificate | None
-    path: str
-    solver_status: str
+PolytopicSolve = CertifiedSolve[PolyValues]
 
 
 class PolytopicSolver:
-    """Compiled min-gamma and max-margin problems; certified solve at any (lambda2, lambda3)."""
+    """The certified solver of the polytopic LMI (19) (policy
+    :data:`gain_synthesis.certified.POLYTOPIC_FALLBACK`) and its (lambda2, lambda3) search."""
 
     def __init__(self, setup: Theorem2Setup, region: ThetaRegion,
                  fixed_gain_scaled: np.ndarray | None = None) -> None:
-        self.setup, self.region, self.gain = setup, region, fixed_gain_scaled
-        self.min_problem = PolytopicProblem(setup, region, fixed_gain_scaled)
-        self._mm: PolytopicProblem | None = None
-        self.n_solves = 0
+        self.solver: CertifiedSolver[PolyValues] = CertifiedSolver(
+            lambda fixed_gamma: PolytopicProblem(setup, region, fixed_gain_scaled, fixed_gamma),
+            lambda v, point: certify_on_vertices(setup, region, v, point[0], point[1],
+                                                 gain_scaled=fixed_gain_scaled),
+            POLYTOPIC_FALLBACK)
 
-    def _max_margin(self) -> PolytopicProblem:
-        if self._mm is None:
-            self._mm = PolytopicProblem(self.setup, self.region, self.gain, fixed_gamma=True)
-        return self._mm
-
-    def _certify(self, values: PolyValues, lam2_s: float, lam3: float) -> Certificate:
-        return certify_on_vertices(self.setup, self.region, values, lam2_s, lam3,
-                                   gain_scaled=self.gain)
+    @property
+    def n_solves(self) -> int:
+        return self.solver.n_solves
 
     def solve(self, lam2_s: float, lam3: float) -> PolytopicSolve:
-        r = self.min_problem.solve(lam2_s, lam3)
-        self.n_solves += 1
-        if r.values is not None:
-            c = self._certify(r.values, lam2_s, lam3)
-            if c.ok:
-                return PolytopicSolve(lam2_s, lam3, c.gamma, r.values, c, "min-gamma", r.status)
-        if r.values is None or r.outcome is SolveOutcome.INFEASIBLE:
-            return PolytopicSolve(lam2_s, lam3, math.inf, None, None, "min-gamma", r.status)
-        for f in FALLBACK_GAMMA_FACTORS:
-            rm = self._max_margin().solve(lam2_s, lam3, gamma2=r.values.gamma2 * f * f)
-            self.n_solves += 1
-            if rm.values is None or not rm.margin > 0:
-                continue
-            c = self._certify(rm.values, lam2_s, lam3)
-            if c.ok:
-                return PolytopicSolve(lam2_s, lam3, c.gamma, rm.values, c,
-                                      f"max-margin at {f} x solver gamma", r.status)
-        return PolytopicSolve(lam2_s, lam3, math.inf, None, None, "failed", r.status)
+        return self.solver.solve((lam2_s, lam3))
 
     def search(self, lambda2_axis_s: tuple[float, ...], lambda3_axis: tuple[float, ...],
                iterations: int) -> CompassResult[PolytopicSolve]:
         """Compass search of the certified gamma over (lambda2, lambda3), one solve at a time."""
         def evaluate(tasks: list[Task]) -> list[PolytopicSolve]:
-            return [self.solve(lam2, lam3) for _track, lam2, lam3 in tasks]
+            return [self.solver.solve(point) for _track, point in tasks]
 
-        return compass_search(evaluate, lambda2_axis_s, lambda3_axis, iterations)[None]
+        return compass_search(evaluate, LAMBDA_AXES, grid(lambda2_axis_s, lambda3_axis),
+                              lambda_steps(lambda2_axis_s, lambda3_axis), iterations)[None]
 
 
 @dataclass(frozen=True)

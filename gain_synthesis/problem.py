@@ -13,12 +13,16 @@ The base owns what every form shares:
 
 * lambda2 (scaled time) and lambda3 of (19) are cvxpy Parameters, so the problem is DPP and
   compiles once; :meth:`Theorem2Problem.solve` only updates their values;
+* further search variables of a form (the band form's kappa) are set by
+  :meth:`Theorem2Problem._set_search_variables` from the ``extra`` coordinates of a solve;
 * the two modes: minimize gamma^2 (a Variable, every LMI strict by the configured margin), or, with
   ``fixed_gamma``, maximize the margin t at a given gamma^2 (a Parameter): LMI (19) <= -t I and
   P~, S~, Q~, R~ >= t I, t <= 1 (the fallback of a bisection on gamma);
 * the timed solve: the solver status becomes a :class:`SolveOutcome`, a solver error is caught and
   becomes an outcome too, and the answer is one :class:`SolveResult`. A status is never trusted
-  alone: :mod:`gain_synthesis.certify` re-checks every answer with numpy.
+  alone: :mod:`gain_synthesis.certify` re-checks every answer with numpy, and
+  :class:`gain_synthesis.certified.CertifiedSolver` is the one loop of solve, re-check and
+  fallback every form uses.
 """
 
 from __future__ import annotations
@@ -154,12 +158,22 @@ class Theorem2Problem(abc.ABC, Generic[Values, Setup]):
     def is_dpp(self) -> bool:
         return bool(self.problem.is_dcp(dpp=True))  # type: ignore[call-arg]
 
+    def _set_search_variables(self, lambda2_scaled: float, lambda3: float,
+                              extra: tuple[float, ...]) -> None:
+        """Set the Parameters of the search variables beyond (lambda2, lambda3), if the form has
+        any (``extra``, in the order of its search axes); the base form has none."""
+        if extra:
+            raise ValueError(f"extra: {type(self).__name__} has no search variables beyond "
+                             f"lambda2 and lambda3, got {extra!r}")
+
     def solve(self, lambda2_s: float, lambda3: float, gamma2: float | None = None,
-              **solver_opts: object) -> SolveResult[Values]:
-        """Solve at (lambda2 [s], lambda3); the fixed-gamma problem needs ``gamma2`` (gamma^2)."""
+              extra: tuple[float, ...] = (), **solver_opts: object) -> SolveResult[Values]:
+        """Solve at (lambda2 [s], lambda3, *extra); the fixed-gamma problem needs ``gamma2``."""
         scaling = self.setup.scaling
-        self.lam2.value = lambda2_s / scaling.time_scale_s
+        lam2_scaled = lambda2_s / scaling.time_scale_s
+        self.lam2.value = lam2_scaled
         self.lam3.value = lambda3
+        self._set_search_variables(lam2_scaled, lambda3, tuple(extra))
         if self.fixed_gamma:
             if gamma2 is None:
                 raise ValueError("gamma2: required for the fixed-gamma problem")

@@ -40,7 +40,12 @@ from gain_synthesis.band_design import (
 from gain_synthesis.delay_bands import BandPlan, band_specs, hysteresis_s
 from gain_synthesis.derived_bounds import derive_bounds
 from gain_synthesis.gain_file import software_versions
-from gain_synthesis.verify import rightmost_root, sampled_spectral_radius
+from gain_synthesis.verify import (
+    hinf_sweep,
+    rightmost_root,
+    sampled_spectral_radius,
+    sweep_frequencies,
+)
 from lpv_controller_node.two_dof_design import FILE_KIND, SCHEMA_VERSION
 
 
@@ -88,15 +93,6 @@ def _frozen_loop(kn: np.ndarray, theta1: float, w: Weights
     return A0, A1, B1, C, D
 
 
-def _hinf(A0: np.ndarray, A1: np.ndarray, B1: np.ndarray, C: np.ndarray, D: np.ndarray,
-          tau_s: float, n_freq: int = 2000) -> float:
-    w = np.concatenate([[0.0], np.logspace(-6, 1, n_freq)])
-    s = 1j * w
-    M = s[:, None, None] * np.eye(2) - A0[None] - A1[None] * np.exp(-s * tau_s)[:, None, None]
-    X = np.linalg.solve(M, np.broadcast_to(B1.astype(complex), (len(w), *B1.shape)))
-    return float(np.max(np.linalg.svd(C[None] @ X + D[None], compute_uv=False)[:, 0]))
-
-
 def verify_band(band: BandSpec, gain_normalized: np.ndarray, gamma: float,
                 K_range: tuple[float, float], n_points: int = 3, n_delays: int = 5
                 ) -> dict[str, Any]:
@@ -111,6 +107,7 @@ def verify_band(band: BandSpec, gain_normalized: np.ndarray, gamma: float,
     tau_lo, tau_hi = band.tau_range_s
     h = band.h_s
     radius, root, hinf = 0.0, -math.inf, 0.0
+    w = sweep_frequencies(2000, (-6.0, 1.0))
     for K in np.linspace(K_range[0], K_range[1], n_points):
         for theta1 in np.linspace(th_lo, th_hi, n_points):
             T = 1.0 / theta1
@@ -125,7 +122,7 @@ def verify_band(band: BandSpec, gain_normalized: np.ndarray, gamma: float,
                 root = max(root, rr.rightmost_chebyshev_per_s, rr.rightmost_newton_per_s)
             else:
                 root = max(root, float(np.max(np.linalg.eigvals(A0 + A1).real)))
-            hinf = max(hinf, _hinf(A0, A1, B1, C, D, tau))
+            hinf = max(hinf, hinf_sweep(A0, A1, B1, C, D, tau, w)[0])
     return {"band": band.name, "sampled_radius_max": radius, "sampled_stable": radius < 1.0,
             "rightmost_root_max_per_s": root, "continuous_stable": root < 0.0,
             "frozen_hinf_max": hinf, "gamma": gamma, "hinf_below_gamma": hinf <= gamma,

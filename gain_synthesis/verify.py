@@ -4,7 +4,8 @@
   ``u_a = K x``) by the Chebyshev (pseudospectral) discretization of the infinitesimal generator
   (Breda, Maset, Vermiglio 2005), refined by Newton's method on ``det(sI - A_cl - A_tau e^{-s tau})``
   (the second, independent computation).
-* Frozen H-infinity norm ``sup_w sigma_max(G(jw))`` by a frequency sweep, to compare with gamma.
+* Frozen H-infinity norm ``sup_w sigma_max(G(jw))`` by a frequency sweep (:func:`hinf_sweep`, the
+  one sweep, also of the ``lpv-2dof`` band checks), to compare with gamma.
 * Sampled implementation of :mod:`lpv_controller_node.control` at period h: ``u_a,k = K s_k``,
   exact ZOH filter ``u_{k+1} = a u_k + b u_a,k``, pump rate ``v_k = u_{k+1}`` held on
   ``[t_k, t_k + h)``, ``x_e,k+1 = x_e,k + h (r - y_k)``, plant (22) discretized exactly with the
@@ -98,21 +99,35 @@ def rightmost_root(A0: Array, A1: Array, tau_s: float, N: int = 40) -> RootCheck
     return RootCheck(cheb, newton, cheb < 0 and newton < 0)
 
 
-def hinf_frozen(K_phys: Array, K: float, T: float, tau_s: float, c: ModelConstants,
-                n_freq: int = 3000) -> tuple[float, float]:
-    """Frozen H-infinity norm w -> z by a log frequency sweep; returns (norm, peak frequency).
+def sweep_frequencies(n_freq: int, decades: tuple[float, float] = (-6.0, 3.0)) -> Array:
+    """0 and ``n_freq`` log-spaced frequencies from 10^decades[0] to 10^decades[1] [rad/s]."""
+    return np.concatenate([[0.0], np.logspace(decades[0], decades[1], n_freq)])
 
-    All frequencies are evaluated in one batched solve of ``(jw I - A0 - A1 e^{-jw tau}) X = B1``.
+
+def hinf_sweep(A0: Array, A1: Array, B1: Array, C: Array, D: Array | None, tau_s: float,
+               w_rad_per_s: Array) -> tuple[float, float]:
+    """H-infinity norm of ``C (sI - A0 - A1 e^{-s tau})^-1 B1 + D`` by a frequency sweep over
+    ``w_rad_per_s``; returns (norm, peak frequency [rad/s]).
+
+    The one sweep of the synthesis: all frequencies in one batched solve of
+    ``(jw I - A0 - A1 e^{-jw tau}) X = B1``. ``D`` None: no feedthrough.
     """
-    A0, A1, B1, Cz = closed_loop(K_phys, K, T, c)
-    w = np.concatenate([[0.0], np.logspace(-6, 3, n_freq)])
-    s = 1j * w
-    M = s[:, None, None] * np.eye(3) - A0[None] - A1[None] * np.exp(-s * tau_s)[:, None, None]
-    X = np.linalg.solve(M, np.broadcast_to(B1.astype(complex), (len(w), *B1.shape)))
-    G = Cz[None] @ X
+    s = 1j * w_rad_per_s
+    M = (s[:, None, None] * np.eye(A0.shape[0]) - A0[None]
+         - A1[None] * np.exp(-s * tau_s)[:, None, None])
+    X = np.linalg.solve(M, np.broadcast_to(B1.astype(complex), (len(w_rad_per_s), *B1.shape)))
+    G = C[None] @ X if D is None else C[None] @ X + D[None]
     sv = np.linalg.svd(G, compute_uv=False)[:, 0]
     i = int(np.argmax(sv))
-    return float(sv[i]), float(w[i])
+    return float(sv[i]), float(w_rad_per_s[i])
+
+
+def hinf_frozen(K_phys: Array, K: float, T: float, tau_s: float, c: ModelConstants,
+                n_freq: int = 3000) -> tuple[float, float]:
+    """Frozen H-infinity norm w -> z of the closed loop (18) (:func:`hinf_sweep` from 0 and
+    1e-6 to 1e3 rad/s); returns (norm, peak frequency)."""
+    A0, A1, B1, Cz = closed_loop(K_phys, K, T, c)
+    return hinf_sweep(A0, A1, B1, Cz, None, tau_s, sweep_frequencies(n_freq, (-6.0, 3.0)))
 
 
 def sampled_matrix(K_phys: Array, K: float, T: float, tau_s: float, h: float,

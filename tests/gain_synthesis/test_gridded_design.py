@@ -8,8 +8,8 @@ import pytest
 
 from gain_synthesis.config import load_config
 from gain_synthesis.gain_file import implementation_gain
-from gain_synthesis.gridded import Variant
-from gain_synthesis.gridded_design import bisect_fixed_gamma, solve_design
+from gain_synthesis.gridded import Variant, gridded_solver
+from gain_synthesis.gridded_design import solve_design
 from gain_synthesis.model import physical_gamma_lower_bound
 from gain_synthesis.verify import closed_loop, hinf_frozen, rightmost_root, sampled_spectral_radius
 
@@ -51,8 +51,8 @@ def test_fixed_gamma_bisection_certifies_a_gamma_near_the_min_gamma_design() -> 
     setup = cfg.setup(Variant.RIGOROUS)
     direct = solve_design(setup, 113.7, 0.3, fallback=False)
     assert direct.certificate.ok
-    values, cert = bisect_fixed_gamma(setup, 113.7, 0.3, iters=10)
-    assert values is not None and cert.ok
+    values, cert = gridded_solver(setup).bisect((113.7, 0.3), 1.0, 1e5, steps=10)
+    assert values is not None and cert is not None and cert.ok
     K = setup.grid.axes[0][0]
     assert cert.gamma >= physical_gamma_lower_bound(cfg.constants().psi, K)
     assert cert.gamma == pytest.approx(direct.certificate.gamma, rel=0.1)

@@ -7,12 +7,22 @@ form (9) for the Theorem 2 transcription, and the exact sampled loop
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
-from gain_synthesis.band_design import BandProblem, BandSetup, BandSpec, Weights, design_band
+from gain_synthesis.band_design import (
+    BandDesign,
+    BandProblem,
+    BandSetup,
+    BandSpec,
+    Weights,
+    certify_gain,
+    design_band,
+    recertify,
+)
 from gain_synthesis.delay_bands import BandPlan, band_specs
 from gain_synthesis.derived_bounds import derive_bounds
 from gain_synthesis.sampled_loop_lmi import (
@@ -135,12 +145,31 @@ def test_bad_band_plan_raises() -> None:
         BandPlan((0.0, 70.0), c_hi=0.5)
 
 
+@pytest.fixture(scope="module")
+def designed_band() -> BandDesign:
+    return design_band(_band())
+
+
 @pytest.mark.slow
-def test_designed_band_passes_independent_frozen_checks() -> None:
-    d = design_band(_band())
+def test_designed_band_passes_independent_frozen_checks(designed_band: BandDesign) -> None:
+    d = designed_band
     assert d.certificate is not None and d.certificate.ok and math.isfinite(d.gamma)
     r = verify_band(d.band, d.gain_normalized, d.gamma, (0.043, 1.0), n_delays=4)
     assert r["sampled_stable"] and r["continuous_stable"] and r["hinf_below_gamma"]
+
+
+@pytest.mark.slow
+def test_finished_design_recertifies_at_its_searched_kappa(designed_band: BandDesign) -> None:
+    """kappa is a search variable recorded once, in the design: the band has none, and the
+    re-check of the finished design at its own point reproduces its gamma; at another kappa the
+    same variables give another answer (so the re-check reads the design's kappa)."""
+    d = designed_band
+    assert "kappa" not in {f.name for f in dataclasses.fields(BandSpec)}
+    assert d.point == (d.lambda2_s, d.lambda3, d.kappa)
+    c = recertify(d)
+    assert c.ok and c.gamma == d.gamma
+    other = recertify(dataclasses.replace(d, kappa=d.kappa * 10.0))
+    assert other.gamma != d.gamma
 
 
 def test_shipped_design_states_what_is_certified() -> None:
@@ -151,6 +180,26 @@ def test_shipped_design_states_what_is_certified() -> None:
         assert b.certificate is not None and math.isfinite(b.certificate.gamma)
     assert all(v["sampled_stable"] and v["hinf_below_gamma"]
                for v in design.extra["verification"])
+
+
+def _certified_band(name: str, rec: dict) -> BandSpec:  # type: ignore[type-arg]
+    """The BandSpec a shipped certificate record describes."""
+    return BandSpec(name, (0.0, 0.0), tuple(rec["tau_range_s"]), tuple(rec["rho_range"]),
+                    tuple(rec["theta1_range_per_s"]), rec["theta1_rate_per_s2"],
+                    nu_tau=rec["nu_tau"], h_s=rec["h_s"], weights=Weights(**rec["weights"]))
+
+
+def test_shipped_certificates_recertify_at_their_recorded_point() -> None:
+    """Each shipped gain, re-certified on its certificate's band at the recorded (lambda2,
+    lambda3, kappa) alone (no search), gets the recorded gamma: the file's kappa is the one the
+    certificate used."""
+    design = load_two_dof_design()
+    for b, rec in zip(design.bands, design.extra["band_records"], strict=True):
+        c = rec["certificate"]
+        band = _certified_band(rec["name"], c)
+        point = (c["lambda2_s"], c["lambda3"], c["kappa"])
+        d = certify_gain(band, np.array([b.kn_x_per_s, b.kn_e_per_s2]), [point], iterations=0)
+        assert d.point == point and d.gamma == pytest.approx(c["gamma"], rel=1e-6), rec["name"]
 
 
 def test_shipped_band_certificates_hold_in_the_exact_sampled_loop() -> None:
