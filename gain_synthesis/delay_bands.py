@@ -72,9 +72,10 @@ def _d_hi(tau_dec_hi: float, Ws: float, rate: float, g2_rate: float, h: float,
     return d
 
 
-def band_specs(bounds: DerivedBounds, plan: BandPlan, weights: Weights | list[Weights],
-               T_range_s: tuple[float, float] = (100.0, 400.0)) -> list[BandSpec]:
-    """One :class:`BandSpec` per band of ``plan`` (see the module docstring)."""
+def band_specs(bounds: DerivedBounds, plan: BandPlan, weights: Weights | list[Weights]
+               ) -> list[BandSpec]:
+    """One :class:`BandSpec` per band of ``plan`` (see the module docstring); theta1 = 1/T
+    covers the box's T range ``bounds.T_range_s``, its rate |T'|/T^2 <= dT_max / T_lo^2."""
     us = bounds.u_max_ml_per_h / SECONDS_PER_HOUR
     s = plan.delay_scale_max
     w_law = bounds.tau_drop_max_s / bounds.delay_scale
@@ -83,8 +84,9 @@ def band_specs(bounds: DerivedBounds, plan: BandPlan, weights: Weights | list[We
     H = hysteresis_s(bounds, plan)
     h = bounds.sample_period_s
     tau_max = bounds.tau_range_s[1]
-    th1 = (1.0 / T_range_s[1], 1.0 / T_range_s[0])
-    th1_rate = bounds.dT_dt_max_s_per_s / T_range_s[0] ** 2
+    T_lo, T_hi = bounds.T_range_s
+    th1 = (1.0 / T_hi, 1.0 / T_lo)
+    th1_rate = bounds.dT_dt_max_s_per_s / T_lo ** 2
     g2_rate = math.inf  # rise rate of the G2 term [s/s] (finite only with a slew limit)
     nu = None           # |tau'| bound of the true delay (None: unknown -> F = 2 single channel)
     if plan.slew_ml_per_h_per_s is not None:

@@ -1,20 +1,26 @@
 """Design box and rate bounds of ``lpv-2dof`` derived from the laws (24a-c), Table I and the pump.
 
 Every bound holds for every patient whose coefficients lie in Table I, any pump history with
-0 <= u <= u_max, and (24b) with offset T0 (T0 = 0: printed law). Derivations (u in ml/h unless
-stated; the tau law takes u in ml/s, u_s = u / 3600):
+0 <= u <= u_max, and (24b) with any offset T0 (T0 = 0: printed law). u_max, the T law's
+saturation and tau_max come from the contract (:mod:`map_interfaces.bounds`, written once), and
+the box (K, T, tau ranges) is the one the design file carries as its scheduling box: the law
+clamps to it, the band certificates cover it (theta1 = 1/T range and rate, the drift of K/T), and
+the report judges the visited ranges against it. Derivations (u in ml/h unless stated; the tau law
+takes u in ml/s, u_s = u / 3600):
 
 K (24a), a_k K' + K = k0 exp(-k1 u), K(0) = k0.
   The target k0 exp(-k1 u) lies in [k0 e^{-k1 u_max}, k0] and K starts at k0, so K stays in that
   interval (a first-order lag of a signal inside an interval stays inside it).
-  => K in [k0_min e^{-k1_max u_max}, k0_max].
+  => K in [k0_min e^{-k1_max u_max}, k0_max] (:func:`map_interfaces.bounds.K_range_mmhg_h_per_ml`).
   |K'| = |k0 e^{-k1 u} - K| / a_k <= k0 (1 - e^{-k1 u_max}) / a_k
   => |K'| <= k0_max (1 - e^{-k1_max u_max}) / a_k_min.
   Relative rate K'/K = (k0 e^{-k1 u} / K - 1) / a_k and k0 e^{-k1 u} / K in [e^{-k1 u_max},
   e^{k1 u_max}] => K'/K in [(e^{-k1_max u_max} - 1) / a_k_min, (e^{k1_max u_max} - 1) / a_k_min].
 T (24b), T = sat[T_min, T_max](T0 + b_T int u dt).
-  T in [max(T_min, T0), T_max]; T' = b_T u (0 when saturated) => 0 <= T' <= b_T_max u_max;
-  T'/T in [0, b_T_max u_max / T_lo].
+  T in [T_lo, T_hi] = [T_min, T_max] for every T0 (the box's T range; [max(T_min, T0), T_max]
+  would be tighter for T0 > T_min, but the printed law has T0 = 0 and the law is scheduled by
+  estimates in [T_min, T_max], see map_interfaces.bounds); T' = b_T u (0 when saturated)
+  => 0 <= T' <= b_T_max u_max; T'/T in [0, b_T_max u_max / T_lo].
 tau (24c), a2 tau''' + a1 tau'' + tau' = b u_s' + u_s, tau = sat[0, tau_max](scale * tau_law).
   tau_law = int u_s dt + G2 u_s with G2(s) = (b - a1 - a2 s) / (a2 s^2 + a1 s + 1)
   (partial fractions of (b s + 1) / (s (a2 s^2 + a1 s + 1))).
@@ -48,6 +54,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from scipy.linalg import expm
 
+from map_interfaces.bounds import MAX_RATE_ML_PER_H, T_RANGE_S, TAU_MAX_S, K_range_mmhg_h_per_ml
 from map_interfaces.paper import TABLE_I_RANGES
 
 SECONDS_PER_HOUR = 3600.0
@@ -125,12 +132,11 @@ class DerivedBounds:
     """Design box and rate bounds for every Table-I patient (see the module docstring)."""
 
     u_max_ml_per_h: float
-    T0_s: float
     delay_scale: float
     K_range_mmhg_h_per_ml: tuple[float, float]
     dK_dt_max: float                                  # [mmHg h/ml per s]
     dlnK_dt_range_per_s: tuple[float, float]
-    T_range_s: tuple[float, float]
+    T_range_s: tuple[float, float]                    # the box's T range [T_lo, T_hi]
     dT_dt_max_s_per_s: float
     dlnT_dt_max_per_s: float
     dln_theta2_dt_range_per_s: tuple[float, float]
@@ -153,23 +159,25 @@ class DerivedBounds:
         return (math.exp(min(lo, 0.0) * window_s), math.exp(max(hi, 0.0) * window_s))
 
 
-def derive_bounds(u_max_ml_per_h: float = 120.0, T0_s: float = 150.0, T_min_s: float = 100.0,
-                  T_max_s: float = 400.0, tau_max_s: float = 70.0, delay_scale: float = 1.0,
-                  sample_period_s: float = 1.0, slew_ml_per_h_per_s: float | None = None,
+def derive_bounds(u_max_ml_per_h: float = MAX_RATE_ML_PER_H,
+                  T_range_s: tuple[float, float] = T_RANGE_S, tau_max_s: float = TAU_MAX_S,
+                  delay_scale: float = 1.0, sample_period_s: float = 1.0,
+                  slew_ml_per_h_per_s: float | None = None,
                   norms: ImpulseNorms | None = None) -> DerivedBounds:
-    """All bounds of the module docstring for the given pump and patient-law options."""
+    """All bounds of the module docstring for the given pump, box and patient-law options
+    (``T_range_s``: the box's T range; every rate bound relative to T uses its low end)."""
     tab = TABLE_I_RANGES
     ak_min = tab["a_k_s"][0]
-    k0_lo, k0_hi = tab["k0_mmhg_h_per_ml"]
+    k0_hi = tab["k0_mmhg_h_per_ml"][1]
     k1_hi = tab["k1_h_per_ml"][1]
     bT_hi = tab["b_T_h_per_ml"][1]
     b_hi = tab["b_tau1_s"][1]
     um = u_max_ml_per_h
     e_dn = math.exp(-k1_hi * um)
-    K_range = (k0_lo * e_dn, k0_hi)
+    K_range = K_range_mmhg_h_per_ml(um)
     dK = k0_hi * (1.0 - e_dn) / ak_min
     dlnK = ((e_dn - 1.0) / ak_min, (math.exp(k1_hi * um) - 1.0) / ak_min)
-    T_lo = max(T_min_s, T0_s)
+    T_lo = T_range_s[0]
     dT = bT_hi * um
     dlnT = dT / T_lo
     nrm = norms or impulse_norms()
@@ -182,9 +190,9 @@ def derive_bounds(u_max_ml_per_h: float = 120.0, T0_s: float = 150.0, T_min_s: f
         slew = delay_scale * (nrm.g_l1 * us
                               + b_hi * slew_ml_per_h_per_s / SECONDS_PER_HOUR * nrm.g_zoh_sum)
     return DerivedBounds(
-        u_max_ml_per_h=um, T0_s=T0_s, delay_scale=delay_scale,
+        u_max_ml_per_h=um, delay_scale=delay_scale,
         K_range_mmhg_h_per_ml=K_range, dK_dt_max=dK, dlnK_dt_range_per_s=dlnK,
-        T_range_s=(T_lo, T_max_s), dT_dt_max_s_per_s=dT, dlnT_dt_max_per_s=dlnT,
+        T_range_s=(T_lo, T_range_s[1]), dT_dt_max_s_per_s=dT, dlnT_dt_max_per_s=dlnT,
         dln_theta2_dt_range_per_s=(dlnK[0] - dlnT, dlnK[1]),
         tau_range_s=(0.0, tau_max_s),
         tau_drop_max_s=delay_scale * us * nrm.g2_range,

@@ -14,7 +14,9 @@ Steps (``map-testbed synthesize-2dof``, regenerates ``lpv_controller_node/data/l
    H-infinity norm against the certified gamma.
 
 :class:`TwoDofSettings` holds the choices; its defaults are those selected on the training
-cohort seed 1000 (docs/synthesis.md, "Selection").
+cohort seed 1000 (docs/synthesis.md, "Selection"). The reference path's defaults are those of
+:class:`lpv_controller_node.two_dof_design.ReferencePath` (one source); u_max, the T box and
+tau_max come from :mod:`map_interfaces.bounds` through :func:`derive_bounds`.
 """
 
 from __future__ import annotations
@@ -46,23 +48,23 @@ from gain_synthesis.verify import (
     sampled_spectral_radius,
     sweep_frequencies,
 )
-from lpv_controller_node.two_dof_design import FILE_KIND, SCHEMA_VERSION
+from lpv_controller_node.two_dof_design import FILE_KIND, SCHEMA_VERSION, ReferencePath
+from map_interfaces.bounds import TAU_MAX_S
+
+#: Fields of :class:`DerivedBounds` that are the box: the file keeps them once, in ``scheduling``.
+BOX_FIELDS = ("K_range_mmhg_h_per_ml", "T_range_s", "tau_range_s")
 
 
 @dataclass(frozen=True)
 class TwoDofSettings:
     """The design choices (defaults: selected on training seed 1000, docs/synthesis.md)."""
 
-    band_edges_s: tuple[float, ...] = (0.0, 5.0, 10.0, 15.0, 20.0, 30.0, 40.0, 50.0, 70.0)
+    band_edges_s: tuple[float, ...] = (0.0, 5.0, 10.0, 15.0, 20.0, 30.0, 40.0, 50.0, TAU_MAX_S)
     c_hi: float = 1.25                       # true delay covered up to c_hi * tau_hat
     slew_ml_per_h_per_s: float = 2.0         # the law's slew limit
     weights: Weights = field(default_factory=Weights)
-    model_time_constant_s: float = 10.0      # reference model T_m
-    ref_delay_factor: float = 2.0            # y_m = r_m delayed by c_ref tau_hat
-    model_order: int = 1
-    ff_headroom: float = 1.0
-    u_max_ml_per_h: float = 120.0
-    T0_s: float = 150.0
+    #: the law's reference path (the file's ``reference``; defaults: ReferencePath's)
+    reference: ReferencePath = field(default_factory=ReferencePath)
 
 
 def band_certificate(d: BandDesign) -> dict[str, Any]:
@@ -75,7 +77,7 @@ def band_certificate(d: BandDesign) -> dict[str, Any]:
             "theta1_range_per_s": list(b.theta1_range_per_s),
             "theta1_rate_per_s2": b.theta1_rate_per_s2, "weights": asdict(b.weights),
             "gamma": d.gamma if math.isfinite(d.gamma) else "inf",
-            "lambda2_s": d.lambda2_s, "lambda3": d.lambda3, "kappa": d.kappa,
+            "lambda2_s": d.lambda2_s, "lambda3": d.lambda3, "kappa": d.kappa, "path": d.path,
             "numpy_recheck": None if c is None else {
                 "outcome": c.outcome.value, "max_lmi_eig": c.max_lmi_eig,
                 "min_pos_eig": c.min_pos_eig, "n_lmis": c.n_lmis, "where": c.where},
@@ -145,14 +147,12 @@ def run_two_dof_synthesis(settings: TwoDofSettings | None = None, *, margins: bo
     say = log or (lambda _msg: None)
     t0 = time.perf_counter()
     warnings.filterwarnings("ignore", message="Solution may be inaccurate")  # re-checked in numpy
-    bounds = derive_bounds(u_max_ml_per_h=s.u_max_ml_per_h, T0_s=s.T0_s,
-                           slew_ml_per_h_per_s=s.slew_ml_per_h_per_s)
+    bounds = derive_bounds(slew_ml_per_h_per_s=s.slew_ml_per_h_per_s)
     plan = BandPlan(s.band_edges_s, c_hi=s.c_hi, delay_scale_max=max(s.c_hi, 1.0),
                     slew_ml_per_h_per_s=s.slew_ml_per_h_per_s)
     K_range = bounds.K_range_mmhg_h_per_ml
     bands, verification, ok = [], [], True
     specs = band_specs(bounds, plan, s.weights)
-    T_range_s = (1.0 / specs[0].theta1_range_per_s[1], 1.0 / specs[0].theta1_range_per_s[0])
     for spec in specs:
         d = design_band(spec)
         say(f"{spec.name}: tau_hat {spec.tau_hat_range_s[0]:.1f}-{spec.tau_hat_range_s[1]:.1f} s,"
@@ -191,17 +191,19 @@ def run_two_dof_synthesis(settings: TwoDofSettings | None = None, *, margins: bo
             "sawtooth as separate small-gain channels, gain drift rho = theta2(t)/theta2(t_k) "
             "over the loop delay, theta1 = 1/T and its rate; whole box by convexity (vertices)."),
         "bands": bands,
-        "reference": {"model_time_constant_s": s.model_time_constant_s,
-                      "ff_headroom": s.ff_headroom, "ref_delay_factor": s.ref_delay_factor,
-                      "feedforward": True, "model_order": s.model_order},
+        "reference": asdict(s.reference),
+        # the box: the law's clamp and what every band certificate covers (its one copy)
         "scheduling": {"K_range_mmhg_h_per_ml": list(K_range),
-                       "T_range_s": list(T_range_s),
+                       "T_range_s": list(bounds.T_range_s),
                        "tau_range_s": list(bounds.tau_range_s),
                        "hysteresis_s": hysteresis_s(bounds, plan)},
         "pump_slew_ml_per_h_per_s": s.slew_ml_per_h_per_s,
-        "bounds": bounds.to_dict(), "plan": asdict(plan),
-        "selection": {**asdict(s), "training_seed": 1000,
-                      "note": "chosen on the training cohort seed 1000 (docs/synthesis.md)"},
+        "bounds": {k: v for k, v in bounds.to_dict().items() if k not in BOX_FIELDS},
+        "plan": asdict(plan),
+        "selection": {**{k: v for k, v in asdict(s).items() if k != "reference"},
+                      "training_seed": 1000,
+                      "note": "chosen on the training cohort seed 1000 (docs/synthesis.md); the "
+                              "reference path chosen is the file's reference"},
         "verification": verification,
         "provenance": {"software": software_versions(), "command": " ".join(sys.argv),
                        "synthesis_time_s": elapsed},

@@ -12,7 +12,7 @@ It plays the role :mod:`lpv_controller_node.gain_grid` plays for the paper's LPV
                                  "theta1_range_per_s", "gamma", "lambda2_s", "lambda3", ...},
                  "design_certificate": {...}, "rho_margin": [lo, hi]}, ...],
       "reference": {"model_time_constant_s", "ff_headroom", "ref_delay_factor",
-                    "feedforward", "model_order"},
+                    "feedforward", "model_order", "delay_sd_factor"},   # every field
       "scheduling": {"K_range_mmhg_h_per_ml", "T_range_s", "tau_range_s", "hysteresis_s"},
       "pump_slew_ml_per_h_per_s": 2.0,          # the law's own slew limit (part of the proof)
       "bounds": {...}, "plan": {...}, "selection": {...}, "verification": [...],
@@ -26,14 +26,18 @@ quasi-static reduction. ``certificate`` is the shipped (widest certified) delay 
 gain; ``design_certificate`` the range it was designed for.
 
 The law needs only ``bands`` (gains and tau_hat edges), ``reference``, ``scheduling`` and
-``pump_slew_ml_per_h_per_s``; the rest is provenance, kept as read.
+``pump_slew_ml_per_h_per_s``; the rest is provenance, kept as read. ``scheduling`` is the box (the
+law clamps to it and every band certificate covers it), written once in the file. A
+``reference`` without one of :class:`ReferencePath`'s fields still loads, with that field's
+default and a ``FutureWarning`` naming it (files are meant to state every field).
 """
 
 from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass, field
+import warnings
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -214,8 +218,21 @@ class TwoDofDesign:
                  "pump_slew_ml_per_h_per_s"}
         extra = {k: v for k, v in d.items() if k not in known}
         extra["band_records"] = [dict(b) for b in d.get("bands") or []]
-        return cls(tuple(bands), ReferencePath(**d.get("reference", {})), sched, slew,
+        return cls(tuple(bands), _reference(d.get("reference", {})), sched, slew,
                    str(d.get("certified_loop", "none")), extra)
+
+
+def _reference(ref: Any) -> ReferencePath:
+    """The file's reference path; a missing field gets its default with a FutureWarning."""
+    if not isinstance(ref, dict):
+        raise ControllerConfigError(f"reference: expected an object, got {ref!r}")
+    default = ReferencePath()
+    for f in fields(ReferencePath):
+        if f.name not in ref:
+            warnings.warn(f"reference.{f.name}: missing from the design file, using the default "
+                          f"{getattr(default, f.name)!r} (write it explicitly)", FutureWarning,
+                          stacklevel=3)
+    return ReferencePath(**ref)
 
 
 def load_two_dof_design(path: str | Path | None = None) -> TwoDofDesign:

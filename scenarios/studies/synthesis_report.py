@@ -125,7 +125,8 @@ def write_report(docs: Path, gains: str | None = None, workers: int | None = Non
                   f"- vertices: {wn['vertices']['checked_at']}: {wn['vertices']['outcome']}, gamma "
                   f"{fmt_g(wn['vertices'].get('gamma'))}, max LMI eigenvalue "
                   f"{fmt_g(wn['vertices'].get('max_lmi_eig'))}; by convexity this covers the whole "
-                  "(K, T) box, all rates within the bounds and all delays in [0, 70] s",
+                  f"(K, T) box, all rates within the bounds and all delays in "
+                  f"[{wb.box[2][0]:g}, {wb.box[2][1]:g}] s",
                   f"- interior spot check: {wn['interior_spot_check']['outcome']} at "
                   f"{wn['interior_spot_check'].get('n_points')} random admissible points (max LMI "
                   f"eigenvalue {fmt_g(wn['interior_spot_check'].get('max_lmi_eig'))})",

@@ -163,21 +163,23 @@ def criteria_rows(df: pd.DataFrame, summary: dict[str, Any]) -> list[tuple[str, 
 
 
 def bounds_rows(df: pd.DataFrame, slew_ml_per_h_per_s: float | None) -> list[str]:
-    """Visited ranges and largest rates per (scenario, controller) vs the derived bounds."""
+    """Visited ranges and largest rates per (scenario, controller) vs the derived bounds; the
+    box is the shipped design's (its scheduling box, which the certificates cover)."""
+    box = load_two_dof_design().scheduling
     out = []
     for (sc, c), g in df.groupby(["scenario", "controller"]):
         if c not in (NEW, BASE):
             continue
         scale = 2.0 if sc == "paper_delay_underestimate" else 1.0
-        b = derive_bounds(delay_scale=scale,
+        b = derive_bounds(T_range_s=box.T_range_s, delay_scale=scale,
                           slew_ml_per_h_per_s=slew_ml_per_h_per_s if c == NEW else None)
         tau_bound = (b.dtau_dt_max_slew_s_per_s if b.dtau_dt_max_slew_s_per_s is not None
                      else b.dtau_dt_max_zoh_s_per_s)
         out.append(
             f"| {sc} | {c} | [{_g(g.K_min_mmhg_h_per_ml.min())}, "
-            f"{_g(g.K_max_mmhg_h_per_ml.max())}] in {_iv(b.K_range_mmhg_h_per_ml)} | "
+            f"{_g(g.K_max_mmhg_h_per_ml.max())}] in {_iv(box.K_range_mmhg_h_per_ml)} | "
             f"{_g(g.max_abs_dK_dt_mmhg_h_per_ml_per_s.max())} <= {_g(b.dK_dt_max)} | "
-            f"[{_g(g.T_min_s.min())}, {_g(g.T_max_s.max())}] in {_iv(b.T_range_s)} | "
+            f"[{_g(g.T_min_s.min())}, {_g(g.T_max_s.max())}] in {_iv(box.T_range_s)} | "
             f"{_g(g.max_abs_dT_dt_s_per_s.max())} <= {_g(b.dT_dt_max_s_per_s)} | "
             f"{_g(g.max_abs_dtau_dt_s_per_s.max())} <= {_g(tau_bound)} |")
     return out

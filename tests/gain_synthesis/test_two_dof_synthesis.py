@@ -202,6 +202,24 @@ def test_shipped_certificates_recertify_at_their_recorded_point() -> None:
         assert d.point == point and d.gamma == pytest.approx(c["gamma"], rel=1e-6), rec["name"]
 
 
+def test_shipped_design_has_one_box_and_an_explicit_reference() -> None:
+    """The T range (and the rest of the box) is written once, in ``scheduling``, and it is the
+    range every band certificate covers (theta1 = 1/T); the reference path is explicit."""
+    import json
+
+    from lpv_controller_node.two_dof_design import DEFAULT_TWO_DOF_DESIGN_PATH, ReferencePath
+
+    doc = json.loads(DEFAULT_TWO_DOF_DESIGN_PATH.read_text(encoding="utf-8"))
+    assert not {"K_range_mmhg_h_per_ml", "T_range_s", "tau_range_s"} & set(doc["bounds"])
+    assert "T_range_s" not in doc["selection"] and "T0_s" not in doc["selection"]
+    T_lo, T_hi = doc["scheduling"]["T_range_s"]
+    for rec in doc["bands"]:
+        for which in ("certificate", "design_certificate"):
+            th = rec[which]["theta1_range_per_s"]
+            assert th == pytest.approx([1.0 / T_hi, 1.0 / T_lo], rel=1e-15)
+    assert set(doc["reference"]) == {f.name for f in dataclasses.fields(ReferencePath)}
+
+
 def test_shipped_band_certificates_hold_in_the_exact_sampled_loop() -> None:
     """Frozen 1 s sampled loop (ZOH pump, Euler integrator, fractional delay), plant-inverse
     scaled band gain: spectral radius < 1 on a grid of each band's certified delays x K x T."""

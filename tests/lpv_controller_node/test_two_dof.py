@@ -3,8 +3,10 @@ band switch) and its parameter checks."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
+import warnings
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -15,8 +17,10 @@ from lpv_controller_node.law import ControllerConfig, LawInput, PumpLimits
 from lpv_controller_node.registry import BUILTIN, resolve
 from lpv_controller_node.two_dof import LPV2DOF
 from lpv_controller_node.two_dof_design import (
+    DEFAULT_TWO_DOF_DESIGN_PATH,
     FILE_KIND,
     SCHEMA_VERSION,
+    ReferencePath,
     load_two_dof_design,
     save_two_dof_design,
 )
@@ -27,7 +31,7 @@ def write_design(path: Path, bands: list[tuple[float, float, float, float]], *,
                  slew: float | None = 2.0, hysteresis_s: float = 4.9,
                  **reference: Any) -> Path:
     ref = {"model_time_constant_s": 40.0, "ff_headroom": 1.0, "ref_delay_factor": 1.0,
-           "feedforward": True, "model_order": 1, **reference}
+           "feedforward": True, "model_order": 1, "delay_sd_factor": 2.0, **reference}
     doc = {"schema_version": SCHEMA_VERSION, "kind": FILE_KIND, "certified_loop": "none",
            "bands": [{"tau_hat_lo_s": a, "tau_hat_hi_s": b, "kn_x_per_s": kx, "kn_e_per_s2": ke}
                      for a, b, kx, ke in bands],
@@ -186,6 +190,25 @@ def test_bad_design_file_raises_naming_the_key(tmp_path: Path) -> None:
     p.write_text(json.dumps({"kind": "other"}))
     with pytest.raises(GainGridError, match="kind"):
         load_two_dof_design(p)
+
+
+def test_a_reference_field_missing_from_the_file_is_named_in_a_warning(tmp_path: Path) -> None:
+    p = write_design(tmp_path / "d.json", [(0.0, 70.0, -0.05, 1e-3)])
+    doc = json.loads(p.read_text())
+    del doc["reference"]["delay_sd_factor"]
+    p.write_text(json.dumps(doc))
+    with pytest.warns(FutureWarning, match=r"reference.delay_sd_factor: missing .* 2.0"):
+        d = load_two_dof_design(p)
+    assert d.reference.delay_sd_factor == 2.0
+
+
+def test_shipped_design_states_every_reference_field() -> None:
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", FutureWarning)
+        d = load_two_dof_design()
+    raw = json.loads(DEFAULT_TWO_DOF_DESIGN_PATH.read_text(encoding="utf-8"))["reference"]
+    assert set(raw) == {f.name for f in dataclasses.fields(ReferencePath)}
+    assert d.reference == ReferencePath(**raw)
 
 
 def test_design_slew_limit_is_applied_by_the_law(tmp_path: Path) -> None:
