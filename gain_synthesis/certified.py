@@ -58,23 +58,30 @@ class FallbackPolicy:
     form gives up to get a certificate at that search point, smallest first:
 
     * :data:`POLYTOPIC_FALLBACK` (1.02, 1.1, 1.5): the scaled vertex LMIs of the whole-box form
-      are well conditioned, the solver's gamma is within a few per cent of a certifiable one, so
-      the first step costs at most 2 % (the shipped whole-box certificate is that step: path
-      "max-margin at 1.02 x solver gamma" in ``whole_box_gain_grid.json``); 1.5 caps the loss.
-    * :data:`BAND_FALLBACK` (1.05, 1.3, 2.0): the sampled-loop band LMIs have three small-gain
-      channels and the kappa scaling, and their gammas span 6 to 2000 across the bands; their
-      solver answers are further from a certifiable point, so the steps are coarser and the last
-      accepts a factor 2 (the search moves on from a point that fails even then).
+      are well conditioned and the solver's gamma is within a few per cent of a certifiable one:
+      in the shipped whole-box search 3 of 39 points needed the fallback and all certified at
+      1.02, as did the shipped-gain certificate (path "max-margin at 1.02 x solver gamma" in
+      ``whole_box_gain_grid.json``). 1.1 and 1.5 have not been needed; they cap the loss.
+    * :data:`BAND_FALLBACK` (1.05, 1.3, 2.0): the sampled-loop band LMIs (three small-gain
+      channels, the kappa scaling, gammas from 6 to 2000 across the bands) were given coarser
+      steps than the polytopic form. Measured on the shipped ``lpv-2dof`` searches (608 points
+      over 8 bands): 372 certify at min gamma, 134 at 1.05, none at 1.3 or 2.0, 102 not at all
+      (the search moves on from those); every one of the 134 would also certify at 1.02, with a
+      1.5-2.9 % lower gamma. So 1.05 is conservative, not needed: it is kept because changing it
+      changes the shipped design (a candidate for one factor list with the polytopic form).
     * :data:`GRIDDED_DESIGN_FALLBACK` (bisection on [1, 1e5], 14 steps): on the gridded design
       points the solver's gamma is not trustworthy even as an order of magnitude (Clarabel
       numerical errors, SCS answers violating the LMI, a gamma below the physical lower bound
       sqrt(2) psi / K_min; DESIGN.md section 4), so no multiple of it is a safe start. [1, 1e5]
       holds that lower bound (about 7) and every certified design far inside; 14 halvings of
-      log gamma resolve gamma to a factor 1e5^(2^-14) = 1.0007.
+      log gamma resolve gamma to a factor 1e5^(2^-14) = 1.0007. (Both variants' shipped
+      designs in ``default_gain_grid.json`` certified at min gamma.)
     * :data:`GRIDDED_SHIPPED_FALLBACK` (bracket [0.95, 4] x solver gamma, 7 steps, then the
       design bisection): with the gains fixed (Y := K U) the solver's gamma is a usable guess,
       so a bracket around it first (resolution (4 / 0.95)^(2^-7) = 1.011, half the solves of the
-      full bisection), the full bisection only if the bracket does not certify.
+      full bisection), the full bisection only if the bracket does not certify or there is no
+      solver gamma: in ``default_gain_grid.json`` the rigorous variant's shipped-gain
+      certificate is that full bisection (Clarabel failed on its min-gamma problem).
 
     These are the values each design shipped with; they are kept so that the shipped grids and
     the ``lpv-2dof`` design do not change.

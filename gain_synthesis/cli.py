@@ -24,10 +24,12 @@ def _synthesize(args: argparse.Namespace) -> int:
 
     cfg = load_config(args.config)
     if args.quick:
+        tau_lo, tau_hi = cfg.box[2]  # delays checked: the ends and the middle of the tau box
         cfg = cfg.with_overrides(**{"grid_points.K": 3, "grid_points.T": 3,
                                     "lambda_search.coarse_points": [4, 3],
                                     "lambda_search.refine_iterations": 2,
-                                    "verification.delays_s": [0.0, 35.0, 70.0]})
+                                    "verification.delays_s": [tau_lo, 0.5 * (tau_lo + tau_hi),
+                                                              tau_hi]})
     if args.variant:
         cfg = cfg.with_overrides(variant=args.variant)
     if args.form == "polytopic":
