@@ -5,9 +5,20 @@ the controller sees):
 
 - per reference step (a change of the reference), over the segment until the next change:
   rise time 10 %-90 % of the step, settling time to stay within ``settle_band_mmhg`` (**default**
-  2 mmHg) until the segment ends, overshoot beyond the new reference in % of the step size,
-  steady-state error = mean |r - MAP| over the segment's last ``steady_window_s`` (**default**
-  120 s);
+  2 mmHg) until the segment ends, overshoot (below), steady-state error = mean |r - MAP| over the
+  segment's last ``steady_window_s`` (**default** 120 s);
+- **overshoot** is measured from where MAP is when the step begins, y0, not from the old
+  reference: MAP has to go in the direction s = sign(r1 - y0), and the overshoot counts only once
+  it has crossed r1 that way, as 100 max(s (y - r1)) / max(|r1 - y0|, |r1 - r0|) % over the rest
+  of the segment (0 if it never crosses). So a patient still below 85 mmHg at a 90 -> 85 step has
+  no overshoot, and one that then rises through 85 overshoots upward;
+- a step is **reached** when MAP comes within ``REACH_TOLERANCE_MMHG`` of r1 (or crosses it) in
+  its segment, and **unreachable** when it is not reached while the pump sits at the limit that
+  pushes toward it (``max_rate_ml_per_h`` for s > 0, 0 for s < 0) in at least
+  ``UNREACHABLE_AT_LIMIT_SHARE`` of the samples of the segment's last
+  ``UNREACHABLE_TAIL_FRACTION``: the law asked for all the pump can give. Such a step has no
+  overshoot and is left out of ``max_overshoot_pct``; ``unreachable_steps`` counts them (IAE, time
+  below the threshold and drug keep every step);
 - whole run: IAE = integral |r - MAP| dt [mmHg s], fraction of time within ``target_band_mmhg`` of
   the reference, time below the hypotension threshold (65 mmHg) [s], total drug [ml], infusion
   variability = RMS of the rate change between samples [ml/h], and the number of samples the
@@ -24,8 +35,16 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 from numpy.typing import NDArray
 
+from map_interfaces.bounds import MAX_RATE_ML_PER_H
 from scenarios.engine.formatting import jsonable
 from scenarios.engine.running_metrics import RunningMetrics
+
+#: A step is reached once MAP is within this distance of the new reference [mmHg] (**default**).
+REACH_TOLERANCE_MMHG = 0.5
+#: An unreachable step: the pump at its pushing limit in this share of the samples ...
+UNREACHABLE_AT_LIMIT_SHARE = 0.95
+#: ... of the segment's last fraction (module docstring).
+UNREACHABLE_TAIL_FRACTION = 0.25
 
 
 @dataclass(frozen=True)
@@ -37,6 +56,9 @@ class StepMetrics:
     settling_time_s: float
     overshoot_pct: float
     steady_state_error_mmhg: float
+    start_map_mmhg: float = math.nan  # MAP when the step begins (y0)
+    reached: bool = True              # MAP crossed the new reference within the segment
+    unreachable: bool = False         # not reached while the pump sat at its pushing limit
 
 
 @dataclass(frozen=True)
@@ -55,14 +77,39 @@ class RunMetrics:
     max_overshoot_pct: float
     mean_steady_state_error_mmhg: float
     steps: list[StepMetrics] = field(default_factory=list)
+    unreachable_steps: int = 0
 
     def to_dict(self) -> dict[str, object]:
         """The metrics as JSON values ("not reached", NaN, is null)."""
         return dict(jsonable(asdict(self)))
 
 
-def _step_metrics(t: NDArray[np.float64], y: NDArray[np.float64], r0: float, r1: float,
-                  settle_band: float, steady_window: float) -> StepMetrics:
+def step_overshoot(y: NDArray[np.float64], u: NDArray[np.float64], r0: float, r1: float,
+                   max_rate_ml_per_h: float) -> tuple[float, bool, bool]:
+    """(overshoot [%], reached, unreachable) of one step's segment (module docstring).
+
+    ``y`` true MAP [mmHg] and ``u`` infusion [ml/h] over the segment, from the step's first
+    sample; ``r0``, ``r1`` the old and new reference [mmHg].
+    """
+    y0 = float(y[0])
+    s = 1.0 if r1 > y0 else (-1.0 if r1 < y0 else math.copysign(1.0, r1 - r0))
+    past = s * (y - r1)
+    crossed = np.flatnonzero(past >= 0.0)
+    overshoot = 0.0
+    if crossed.size:
+        scale = max(abs(r1 - y0), abs(r1 - r0))
+        overshoot = float(np.max(past[crossed[0]:])) / scale * 100.0 if scale > 0 else 0.0
+    if float(np.max(past)) >= -REACH_TOLERANCE_MMHG:
+        return overshoot, True, False
+    tail = u[int(math.floor((1.0 - UNREACHABLE_TAIL_FRACTION) * u.size)):]
+    limit = max_rate_ml_per_h if s > 0 else 0.0
+    at_limit = np.abs(tail - limit) <= 1e-9 * max(max_rate_ml_per_h, 1.0)
+    return 0.0, False, bool(tail.size and np.mean(at_limit) >= UNREACHABLE_AT_LIMIT_SHARE)
+
+
+def _step_metrics(t: NDArray[np.float64], y: NDArray[np.float64], u: NDArray[np.float64],
+                  r0: float, r1: float, settle_band: float, steady_window: float,
+                  max_rate_ml_per_h: float) -> StepMetrics:
     dr = r1 - r0
     t0 = float(t[0])
     rel = (y - r0) / dr if dr != 0 else np.zeros_like(y)
@@ -78,21 +125,28 @@ def _step_metrics(t: NDArray[np.float64], y: NDArray[np.float64], r0: float, r1:
         settling = math.nan  # never settled within the segment
     else:
         settling = float(t[outside[-1] + 1] - t0)
-    overshoot = float(max(np.max((y - r1) * np.sign(dr)), 0.0) / abs(dr) * 100.0) if dr else 0.0
+    overshoot, reached, unreachable = step_overshoot(y, u, r0, r1, max_rate_ml_per_h)
     tail = t >= t[-1] - steady_window
     sse = float(np.mean(np.abs(r1 - y[tail])))
-    return StepMetrics(t0, r0, r1, rise, settling, overshoot, sse)
+    return StepMetrics(t0, r0, r1, rise, settling, overshoot, sse, float(y[0]), reached,
+                       unreachable)
 
 
 def compute_metrics(t_s: NDArray[np.float64], map_true_mmhg: NDArray[np.float64],
                     reference_mmhg: NDArray[np.float64], infusion_ml_per_h: NDArray[np.float64],
                     mode: list[str] | None = None, *, period_s: float,
                     target_band_mmhg: float = 5.0, hypotension_threshold_mmhg: float = 65.0,
-                    settle_band_mmhg: float = 2.0, steady_window_s: float = 120.0) -> RunMetrics:
-    """Metrics of one run from its sampled series (see the module docstring)."""
+                    settle_band_mmhg: float = 2.0, steady_window_s: float = 120.0,
+                    max_rate_ml_per_h: float = MAX_RATE_ML_PER_H) -> RunMetrics:
+    """Metrics of one run from its sampled series (see the module docstring).
+
+    ``max_rate_ml_per_h`` is the pump's upper limit [ml/h] (the scenario's
+    ``controller.limits.max_rate_ml_per_h``), which makes a step unreachable.
+    """
     t = np.asarray(t_s, dtype=float)
     y = np.asarray(map_true_mmhg, dtype=float)
     r = np.asarray(reference_mmhg, dtype=float)
+    u = np.asarray(infusion_ml_per_h, dtype=float)
     whole_run = RunningMetrics(period_s, target_band_mmhg=target_band_mmhg,
                                hypotension_threshold_mmhg=hypotension_threshold_mmhg)
     whole_run.add_many(t, y, r, infusion_ml_per_h, mode)
@@ -103,8 +157,8 @@ def compute_metrics(t_s: NDArray[np.float64], map_true_mmhg: NDArray[np.float64]
     for a, b in zip(bounds[:-1], bounds[1:], strict=True):
         if a == 0:
             continue  # the initial level is not a commanded step
-        steps.append(_step_metrics(t[a:b], y[a:b], float(r[a - 1]), float(r[a]),
-                                   settle_band_mmhg, steady_window_s))
+        steps.append(_step_metrics(t[a:b], y[a:b], u[a:b], float(r[a - 1]), float(r[a]),
+                                   settle_band_mmhg, steady_window_s, max_rate_ml_per_h))
 
     def _mean(vals: list[float]) -> float:
         finite = [v for v in vals if math.isfinite(v)]
@@ -122,9 +176,10 @@ def compute_metrics(t_s: NDArray[np.float64], map_true_mmhg: NDArray[np.float64]
         non_auto_samples=w.non_auto_samples,
         mean_rise_time_s=_mean([s.rise_time_s for s in steps]),
         mean_settling_time_s=_mean([s.settling_time_s for s in steps]),
-        max_overshoot_pct=max((s.overshoot_pct for s in steps), default=0.0),
+        max_overshoot_pct=max((s.overshoot_pct for s in steps if not s.unreachable), default=0.0),
         mean_steady_state_error_mmhg=_mean([s.steady_state_error_mmhg for s in steps]),
         steps=steps,
+        unreachable_steps=sum(s.unreachable for s in steps),
     )
     # no rows at all: no overshoot to speak of either (NaN, as the other metrics of no rows)
     return metrics if t.size else replace(metrics, max_overshoot_pct=math.nan)

@@ -191,6 +191,7 @@ def metrics_of(series: Series, scenario: Scenario) -> RunMetrics:
         series["infusion_ml_per_h"], [str(m) for m in series.get("mode", [])],
         period_s=scenario.control_period_s, target_band_mmhg=scenario.target_band_mmhg,
         hypotension_threshold_mmhg=scenario.hypotension_threshold_mmhg,
+        max_rate_ml_per_h=scenario.controller.limits.max_rate_ml_per_h,
     )
 
 

@@ -184,7 +184,8 @@ def run_values(series: Mapping[str, np.ndarray], scenario: Scenario) -> dict[str
     h = scenario.control_period_s
     m = compute_metrics(t, y, r, series["infusion_ml_per_h"], list(series["mode"]), period_s=h,
                         target_band_mmhg=scenario.target_band_mmhg,
-                        hypotension_threshold_mmhg=scenario.hypotension_threshold_mmhg)
+                        hypotension_threshold_mmhg=scenario.hypotension_threshold_mmhg,
+                        max_rate_ml_per_h=scenario.controller.limits.max_rate_ml_per_h)
     out: dict[str, float] = {k: float(v) if isinstance(v, int | float) else math.nan
                              for k, v in m.to_dict().items() if k != "steps"}
     if scenario.disturbances:

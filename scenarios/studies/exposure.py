@@ -122,7 +122,8 @@ def tracking_metrics(controller: str, gain_grid: GainGrid | None = None,
     y = np.asarray([r.map_true_mmhg + r.output_disturbance_mmhg for r in rec])
     ref = np.asarray([r.reference_mmhg for r in rec])
     u = np.asarray([r.infusion_ml_per_h for r in rec])
-    m = compute_metrics(t, y, ref, u, [r.mode for r in rec], period_s=sc.control_period_s)
+    m = compute_metrics(t, y, ref, u, [r.mode for r in rec], period_s=sc.control_period_s,
+                        max_rate_ml_per_h=sc.controller.limits.max_rate_ml_per_h)
     return TrackingMetrics(controller, float(m.iae_mmhg_s),
                            tuple(float(s.settling_time_s) for s in m.steps),
                            float(m.time_in_band_fraction))
