@@ -14,6 +14,7 @@ import sys
 from typing import Any
 
 from gain_synthesis.config import DEFAULT_CONFIG_PATH, load_config
+from lpv_controller_node.imc_design import DEFAULT_IMC_DESIGN_PATH
 from lpv_controller_node.two_dof_design import DEFAULT_TWO_DOF_DESIGN_PATH
 from map_interfaces.errors import MapTestbedConfigError
 
@@ -67,6 +68,21 @@ def _synthesize_2dof(args: argparse.Namespace) -> int:
     return 0 if run.ok else 1
 
 
+def _synthesize_imc(args: argparse.Namespace) -> int:
+    from gain_synthesis.imc_synthesis import run_imc_synthesis
+    from lpv_controller_node.imc_design import ImcDesign, save_imc_design
+
+    design, ok, elapsed = run_imc_synthesis()
+    ImcDesign.from_dict(design.to_dict())  # validates what the law will read
+    save_imc_design(design, args.out)
+    worst = max(r["sampled_radius_max"] for r in design.verification)
+    print(f"wrote {args.out}: certified for a true delay up to {design.delay_ratio_max:g} x the "
+          f"estimate, |dtau/dt| <= {design.delay_rate_bound:.3f} under the "
+          f"{design.pump_slew_ml_per_h_per_s:g} ml/h per s slew limit, frozen sampled radius "
+          f"<= {worst:.4f}, checks {'passed' if ok else 'FAILED'}, {elapsed:.1f} s")
+    return 0 if ok else 1
+
+
 def _analyze(args: argparse.Namespace) -> int:
     from gain_synthesis.analyze_cmd import analyze_grid_file
 
@@ -100,6 +116,12 @@ def add_subcommands(subparsers: Any) -> None:
                    help="skip the rho-margin bisections (the out-of-box K policy record)")
     t.add_argument("--no-progress", action="store_true")
     t.set_defaults(func=_synthesize_2dof)
+    m = subparsers.add_parser("synthesize-imc",
+                              help="lpv-imc: delay-rate bound, small-gain certificate, frozen "
+                                   "sampled-loop checks -> design file")
+    m.add_argument("--out", default=str(DEFAULT_IMC_DESIGN_PATH),
+                   help="output design JSON (default: the shipped file)")
+    m.set_defaults(func=_synthesize_imc)
     a = subparsers.add_parser("analyze", help="Theorem 1 certificate of a gain grid")
     a.add_argument("--gains", default=None, help="gain-grid file (default: the shipped grid)")
     a.add_argument("--config", default=None,

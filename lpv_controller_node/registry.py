@@ -43,6 +43,7 @@ BUILTIN = {
     "manual": "lpv_controller_node.control:ManualController",
     "smith-pi": "lpv_controller_node.smith:SmithPredictorPI",
     "lpv-2dof": "lpv_controller_node.two_dof:LPV2DOF",
+    "lpv-imc": "lpv_controller_node.imc:LPVIMC",
 }
 
 #: The laws a comparison (demo, cohort, reproduction, estimation study) shows unless told
@@ -50,7 +51,8 @@ BUILTIN = {
 DEFAULT_CONTROLLERS = ("lpv", "pi", "smith-pi", "lpv-2dof")
 
 #: How figures and tables name the built-in laws (others: the spec in capitals).
-_DISPLAY_NAMES = {"lpv": "paper LPV", "lpv-2dof": "LPV-2DOF", "pi": "PI", "smith-pi": "Smith PI"}
+_DISPLAY_NAMES = {"lpv": "paper LPV", "lpv-2dof": "LPV-2DOF", "lpv-imc": "LPV-IMC", "pi": "PI",
+                  "smith-pi": "Smith PI"}
 
 
 def display_name(spec: str) -> str:
@@ -178,7 +180,7 @@ def params_for(spec: str, law_params: dict[str, dict[str, Any]]) -> dict[str, An
 
 #: The shipped design file a built-in reads by default (the LPV's gain grid is fingerprinted
 #: by the cohort itself, scenarios.studies.cohort.grid_fingerprint).
-DESIGN_FILES = {"lpv-2dof": "lpv_2dof_design.json"}
+DESIGN_FILES = {"lpv-2dof": "lpv_2dof_design.json", "lpv-imc": "lpv_imc_design.json"}
 
 
 def fingerprint(spec: str) -> str:

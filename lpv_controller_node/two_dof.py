@@ -44,22 +44,12 @@ from lpv_controller_node.law import (
     conditional_integration,
     saturation,
 )
+from lpv_controller_node.model_inverse import clamp_scheduling, governed_inverse
 from lpv_controller_node.two_dof_design import (
     ReferencePath,
     load_two_dof_design,
 )
 from map_interfaces.errors import ControllerConfigError
-
-
-def clamp_scheduling(value: float, rng: tuple[float, float], fallback: float) -> tuple[float, bool]:
-    """``value`` clamped to ``rng`` (``fallback`` if non-finite) and whether it moved."""
-    if not math.isfinite(value):
-        return fallback, True
-    if value < rng[0]:
-        return rng[0], True
-    if value > rng[1]:
-        return rng[1], True
-    return value, False
 
 
 class LPV2DOF:
@@ -163,7 +153,6 @@ class LPV2DOF:
                      ) -> tuple[float, float]:
         """(deliverable feedforward v_ff [ml/h], next reference-model state r_m [mmHg])."""
         ref = self.reference
-        a = math.exp(-h / T)
         rm = self.r_m_mmhg
         if ref.model_order == 2:
             c2 = 1.0 - math.exp(-2.0 * h / ref.model_time_constant_s)
@@ -171,24 +160,9 @@ class LPV2DOF:
             desired = rm + c2 * (self.r_f_mmhg - rm)
         else:
             desired = rm + (1.0 - math.exp(-h / ref.model_time_constant_s)) * (r - rm)
-        v_des = (desired - a * rm) / (K * (1.0 - a))   # exact ZOH inverse of (22), tau = 0
-        v_lo, v_hi = 0.0, ref.ff_headroom * self.limits.max_rate_ml_per_h
-        slew = self.limits.max_slew_ml_per_h_per_s
-        if slew is not None:
-            v_lo = max(v_lo, previous_ff - slew * h)
-            v_hi = min(v_hi, previous_ff + slew * h)
-            # braking: ramping back from v_ss + D (v_ss = r/K) at the slew rate S takes D/S and
-            # raises r_m by at most K D^2 / (2 S T) + e D / (S T), e = |r - r_m|; D is the
-            # positive root of (K / 2ST) D^2 + (e / ST) D - e = 0
-            v_ss, e = r / K, abs(r - rm)
-            qa, qb = K / (2.0 * slew * T), e / (slew * T)
-            d_max = (-qb + math.sqrt(qb * qb + 4.0 * qa * e)) / (2.0 * qa)
-            if r >= rm:
-                v_hi = max(min(v_hi, v_ss + d_max), v_lo)
-            else:
-                v_lo = min(max(v_lo, v_ss - d_max), v_hi)
-        v_ff = min(max(v_des, v_lo), v_hi)
-        return v_ff, a * rm + K * (1.0 - a) * v_ff
+        return governed_inverse(desired, rm, r, K, T, h, previous_ff,
+                                ref.ff_headroom * self.limits.max_rate_ml_per_h,
+                                self.limits.max_slew_ml_per_h_per_s)
 
     # --- the law ----------------------------------------------------------------------------
     def step(self, inp: LawInput) -> LawOutput:

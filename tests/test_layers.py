@@ -27,7 +27,8 @@ NODE_PACKAGES = {"map_patient_node", "lpv_controller_node", "scheduling_estimato
 CONTRACT_ROS = {"map_interfaces.wire", "map_interfaces.node_runtime", "map_interfaces.params",
                 "map_interfaces.lockstep_peer"}
 #: the controller's file formats gain_synthesis writes (the paper's gain grid, the lpv-2dof design)
-DESIGN_FILE_FORMATS = {"lpv_controller_node.gain_grid", "lpv_controller_node.two_dof_design"}
+DESIGN_FILE_FORMATS = {"lpv_controller_node.gain_grid", "lpv_controller_node.two_dof_design",
+                       "lpv_controller_node.imc_design"}
 FLOORS = ("contract", "contract-ros", "core", "node", "engine", "ros", "studies", "cli")
 
 

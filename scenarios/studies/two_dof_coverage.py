@@ -22,7 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from lpv_controller_node.law import ControllerConfig
-from lpv_controller_node.two_dof import LPV2DOF, clamp_scheduling
+from lpv_controller_node.model_inverse import clamp_scheduling
+from lpv_controller_node.two_dof import LPV2DOF
 from scenarios.engine.closed_loop import StepRecord
 
 
