@@ -42,6 +42,7 @@ BUILTIN = {
     "pi": "lpv_controller_node.control:PIController",
     "manual": "lpv_controller_node.control:ManualController",
     "smith-pi": "lpv_controller_node.smith:SmithPredictorPI",
+    "pi-scheduled": "lpv_controller_node.pi_scheduled:ScheduledPI",
     "lpv-2dof": "lpv_controller_node.two_dof:LPV2DOF",
     "lpv-imc": "lpv_controller_node.imc:LPVIMC",
 }
@@ -52,7 +53,7 @@ DEFAULT_CONTROLLERS = ("lpv", "pi", "smith-pi", "lpv-2dof")
 
 #: How figures and tables name the built-in laws (others: the spec in capitals).
 _DISPLAY_NAMES = {"lpv": "paper LPV", "lpv-2dof": "LPV-2DOF", "lpv-imc": "LPV-IMC", "pi": "PI",
-                  "smith-pi": "Smith PI"}
+                  "pi-scheduled": "scheduled PI", "smith-pi": "Smith PI"}
 
 
 def display_name(spec: str) -> str:
