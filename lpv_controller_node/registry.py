@@ -48,8 +48,10 @@ BUILTIN = {
 }
 
 #: The laws a comparison (demo, cohort, reproduction, estimation study) shows unless told
-#: otherwise: the paper-structure LPV, the two baselines and the two-degree-of-freedom LPV.
-DEFAULT_CONTROLLERS = ("lpv", "pi", "smith-pi", "lpv-2dof")
+#: otherwise: the paper-structure LPV, the three classical laws (the fixed PI and the two
+#: scheduled on the same information as the LPV laws), the two-degree-of-freedom LPV and the
+#: LPV internal-model control.
+DEFAULT_CONTROLLERS = ("lpv", "pi", "pi-scheduled", "smith-pi", "lpv-2dof", "lpv-imc")
 
 #: How figures and tables name the built-in laws (others: the spec in capitals).
 _DISPLAY_NAMES = {"lpv": "paper LPV", "lpv-2dof": "LPV-2DOF", "lpv-imc": "LPV-IMC", "pi": "PI",

@@ -16,7 +16,7 @@ from numpy.typing import NDArray  # noqa: E402
 
 Series = dict[str, NDArray[np.float64]]
 COLORS = {"lpv": "tab:blue", "pi": "tab:red", "manual": "tab:green", "smith-pi": "tab:purple",
-          "lpv-2dof": "tab:cyan"}
+          "lpv-2dof": "tab:cyan", "pi-scheduled": "tab:olive", "lpv-imc": "tab:brown"}
 
 
 def label_color(label: str, index: int) -> str:

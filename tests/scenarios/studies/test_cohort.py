@@ -240,8 +240,9 @@ def test_cli_cohort_writes_tables_plots_and_summary(tmp_path: Path, test_grid_pa
                  "cohort_paper_tracking.png", "cohort_paper_disturbance_noise.png", "cohort_rates.png"):
         assert (out / name).stat().st_size > 0, name
     df = pd.read_csv(out / "per_patient.csv")
-    # the default laws: the paper's LPV, both baselines and lpv-2dof, 2 scenarios x 2 patients
-    assert set(df["controller"]) == set(DEFAULT_CONTROLLERS) and len(df) == 16
+    # the default laws (the paper's LPV, the three classical laws, lpv-2dof, lpv-imc),
+    # 2 scenarios x 2 patients
+    assert set(df["controller"]) == set(DEFAULT_CONTROLLERS) and len(df) == 4 * len(DEFAULT_CONTROLLERS)
     assert {"outside_design_box", "exceeds_rate_bounds", "iae_mmhg_s"} <= set(df)
     summary = json.loads((out / "cohort_summary.json").read_text())
     assert "Wilson" in summary["interval"]
