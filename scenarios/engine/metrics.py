@@ -17,8 +17,8 @@ the controller sees):
   pushes toward it (``max_rate_ml_per_h`` for s > 0, 0 for s < 0) in at least
   ``UNREACHABLE_AT_LIMIT_SHARE`` of the samples of the segment's last
   ``UNREACHABLE_TAIL_FRACTION``: the law asked for all the pump can give. Such a step has no
-  overshoot and is left out of ``max_overshoot_pct``; ``unreachable_steps`` counts them (IAE, time
-  below the threshold and drug keep every step);
+  overshoot and is left out of ``max_overshoot_pct`` (NaN when every step is unreachable);
+  ``unreachable_steps`` counts them (IAE, time below the threshold and drug keep every step);
 - whole run: IAE = integral |r - MAP| dt [mmHg s], fraction of time within ``target_band_mmhg`` of
   the reference, time below the hypotension threshold (65 mmHg) [s], total drug [ml], infusion
   variability = RMS of the rate change between samples [ml/h], and the number of samples the
@@ -176,7 +176,9 @@ def compute_metrics(t_s: NDArray[np.float64], map_true_mmhg: NDArray[np.float64]
         non_auto_samples=w.non_auto_samples,
         mean_rise_time_s=_mean([s.rise_time_s for s in steps]),
         mean_settling_time_s=_mean([s.settling_time_s for s in steps]),
-        max_overshoot_pct=max((s.overshoot_pct for s in steps if not s.unreachable), default=0.0),
+        # no step: 0; every step unreachable: NaN (no step to judge, left out of statistics)
+        max_overshoot_pct=max((s.overshoot_pct for s in steps if not s.unreachable),
+                              default=math.nan if steps else 0.0),
         mean_steady_state_error_mmhg=_mean([s.steady_state_error_mmhg for s in steps]),
         steps=steps,
         unreachable_steps=sum(s.unreachable for s in steps),

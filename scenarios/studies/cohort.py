@@ -153,6 +153,10 @@ def task_hash(scenario: Scenario, controller: str, grid_sha: str | None, law_sha
 
 # --- one run ---------------------------------------------------------------------------------------
 
+#: The window in which reference crossings count as a sustained oscillation [s].
+TAIL_WINDOW_S = 600.0
+
+
 def oscillation_crossings(t_s: np.ndarray, y: np.ndarray, r: np.ndarray, band_mmhg: float = 1.0) -> int:
     """Reference crossings of ``y - r`` with hysteresis ``band_mmhg``, after each reference change.
 
@@ -197,6 +201,9 @@ def run_values(series: Mapping[str, np.ndarray], scenario: Scenario) -> dict[str
     else:
         out["post_disturbance_iae_mmhg_s"] = math.nan
     out["oscillation_crossings"] = float(oscillation_crossings(t, y, r))
+    # sustained oscillation: the crossings in the run's last TAIL_WINDOW_S
+    tail = t >= t[-1] - TAIL_WINDOW_S if t.size else np.zeros(0, bool)
+    out["tail_oscillation_crossings"] = float(oscillation_crossings(t[tail], y[tail], r[tail]))
     out["steps_settled_fraction"] = (float(np.mean([math.isfinite(s.settling_time_s) for s in m.steps]))
                                      if m.steps else math.nan)
     K, T, tau = series["K_mmhg_h_per_ml"], series["T_s"], series["tau_s"]

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 from lpv_controller_node.gain_grid import load_gain_grid
@@ -152,6 +153,32 @@ def cmd_estimation(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_compare(args: argparse.Namespace) -> int:
+    from scenarios.studies.comparison import FAMILIES, ComparisonSpec, run_study
+    from scenarios.studies.comparison_report import write_report
+
+    seeds = tuple(int(s) for s in split_list([args.reporting_seeds]))
+    families = FAMILIES
+    if args.quick:  # two settings per family: a test of the pipeline, not a study
+        families = tuple(replace(f, settings=f.settings[:2]) for f in FAMILIES
+                         if f.law != "lpv-2dof")
+    spec = ComparisonSpec(train_patients=args.train_patients, report_patients=args.report_patients,
+                          training_seed=args.training_seed, reporting_seeds=seeds,
+                          duration_s=args.duration_s, families=families)
+    command = (f"map-testbed compare --out {args.out} --train-patients {args.train_patients} "
+               f"--report-patients {args.report_patients} --training-seed {args.training_seed} "
+               f"--reporting-seeds {','.join(map(str, seeds))}"
+               + (" --quick" if args.quick else "")
+               + (f" --duration-s {args.duration_s:g}" if args.duration_s else ""))
+    result = run_study(spec, args.cohort_dir, workers=args.workers, scheduler=args.scheduler,
+                       progress=not args.quiet)
+    page = write_report(result, args.out, command)
+    held = sum(w["holds"] for w in result.verdicts)
+    print(f"compare: selected {', '.join(f'{k} {v}' for k, v in result.selected.items())}; "
+          f"{held} of {len(result.verdicts)} item-5 pairings hold -> {page}")
+    return 0
+
+
 def add_subcommands(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     """Register ``cohort`` and ``reproduce`` on the ``map-testbed`` parser."""
     p = subparsers.add_parser(
@@ -258,3 +285,28 @@ def add_subcommands(subparsers: argparse._SubParsersAction) -> None:  # type: ig
     e.add_argument("--duration-s", type=_positive_float, help="shorten every run [s] (tests only)")
     e.add_argument("--quiet", action="store_true", help="no progress bar")
     e.set_defaults(func=cmd_estimation)
+    c = subparsers.add_parser(
+        "compare", help="regenerate docs/comparison.md: every law family along its tuning knob, "
+                        "at equal robustness",
+        description="Sweep every family's knobs on the training seed, judge each setting against "
+                    "the robustness requirement R, select each family's best nominal IAE under "
+                    "R, report the selected laws on seeds never used for tuning (Dask, "
+                    "resumable); write OUT/comparison.md and OUT/figures/comparison_fronts.png.")
+    c.add_argument("--out", default="docs", help="output folder (default: docs)")
+    c.add_argument("--train-patients", type=_positive_int, default=60,
+                   help="training cohort size (default: 60)")
+    c.add_argument("--report-patients", type=_positive_int, default=100,
+                   help="cohort size per reporting seed (default: 100)")
+    c.add_argument("--training-seed", type=_non_negative_int, default=5000,
+                   help="the only seed tuned on (default: 5000)")
+    c.add_argument("--reporting-seeds", default="5101,5102",
+                   help="comma list of seeds never tuned on (default: 5101,5102)")
+    c.add_argument("--cohort-dir", default="results/comparison",
+                   help="where the per-run files are kept (resumable; default: %(default)s)")
+    c.add_argument("--workers", type=_positive_int, default=2, help="Dask workers (default: 2)")
+    c.add_argument("--scheduler", metavar="ADDRESS", help="use an existing Dask scheduler instead")
+    c.add_argument("--duration-s", type=_positive_float, help="shorten every run [s] (tests only)")
+    c.add_argument("--quick", action="store_true",
+                   help="two settings per family and no 2x lpv-2dof synthesis (tests only)")
+    c.add_argument("--quiet", action="store_true", help="no progress bar")
+    c.set_defaults(func=cmd_compare)
