@@ -6,6 +6,7 @@ Every number is computed from the study's per-patient tables; nothing is typed b
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -45,7 +46,7 @@ def _knob_text(params: str | dict[str, Any]) -> str:
 def plot_fronts(res: StudyResult, path: Path) -> Path:
     """Median nominal IAE against the 90th-percentile overshoot under the 2x delay error, one
     curve per family along its main knob (other knobs: one curve each), R's limit as a line."""
-    fig, axes = plt.subplots(1, 2, figsize=(13, 5.2), sharex=True)
+    fig, axes = plt.subplots(1, 2, figsize=(13, 6.5), sharex=True)
     tr = res.training
     limit = res.spec.requirement.overshoot_p90_pct
     for ax, v in zip(axes, NOMINAL, strict=True):
@@ -76,8 +77,9 @@ def plot_fronts(res: StudyResult, path: Path) -> Path:
         ax.grid(alpha=0.3)
     axes[0].set_title(f"trade-off fronts, training seed {res.spec.training_seed} "
                       f"({res.spec.train_patients} patients); star: selected under R", fontsize=9)
-    axes[1].legend(fontsize=7, loc="upper right")
-    fig.tight_layout()
+    handles, labels = axes[1].get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=7, loc="lower center", ncol=3, frameon=False)
+    fig.tight_layout(rect=(0, 0.06 + 0.025 * math.ceil(len(labels) / 3), 1, 1))
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
