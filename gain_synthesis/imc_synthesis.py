@@ -11,7 +11,8 @@
    constant true delay, the law's model, filter and plant inverse, the dead zone inactive: its
    linear worst case) has spectral radius < 1 at every (T, tau_hat, true delay in
    [d_lo, d_hi]) of a grid; the same loop is also checked with K wrong by the factors in
-   ``K_RATIOS`` (robustness beyond the certificate, recorded, not required);
+   ``K_TOLD`` (the law told K x 0.7 and x 1.4: robustness beyond the certificate, recorded, not
+   required);
 4. the largest true/estimated delay ratio at which the frozen loop is still stable, per tau_hat
    (how conservative the certificate is).
 """
@@ -33,7 +34,7 @@ from map_interfaces.bounds import T_RANGE_S
 
 TAU_HAT_GRID_S = (0.0, 2.0, 5.0, 10.0, 20.0, 35.0, 50.0, 70.0)
 T_GRID_S = (T_RANGE_S[0], 250.0, T_RANGE_S[1])
-K_RATIOS = (0.7, 1.4)  # true K / scheduled K of the robustness records (issue 21's mis-scaling)
+K_TOLD = (0.7, 1.4)  # scheduled K / true K of the robustness records (issue 21's mis-scaling)
 
 
 def delay_rate_bound(design: ImcDesign) -> float:
@@ -135,10 +136,10 @@ def verify(design: ImcDesign, n_delays: int = 7) -> tuple[list[dict[str, Any]], 
         closed = mu * (2.0 * T_d + tau_m) / T_d**2 / math.sqrt(1.0 - design.delay_rate_bound)
         radius = max(sampled_loop_radius(design, T, tau_hat, tau)
                      for T in T_GRID_S for tau in np.linspace(d_lo, d_hi, n_delays))
-        k_radius = {f"K_ratio_{kr:g}": max(sampled_loop_radius(design, T, tau_hat, tau, kr)
-                                           for T in T_GRID_S
-                                           for tau in np.linspace(d_lo, d_hi, n_delays))
-                    for kr in K_RATIOS}
+        k_radius = {f"K_told_{kt:g}": max(sampled_loop_radius(design, T, tau_hat, tau, 1.0 / kt)
+                                          for T in T_GRID_S
+                                          for tau in np.linspace(d_lo, d_hi, n_delays))
+                    for kt in K_TOLD}
         ratio = stability_ratio(design, T_GRID_S[0], tau_hat)
         rec = {"tau_hat_s": tau_hat, "delay_range_s": [d_lo, d_hi], "model_delay_s": tau_m,
                "mu_s": mu, "disturbance_filter_s": T_d, "loop_gain": gain,

@@ -15,6 +15,7 @@ import numpy as np
 
 from lpv_controller_node.gain_grid import load_gain_grid
 from scenarios.engine.formatting import sig
+from scenarios.studies.imc_report import imc_sections
 from scenarios.studies.two_dof_report import two_dof_sections
 
 
@@ -165,6 +166,7 @@ def write_report(docs: Path, gains: str | None = None, workers: int | None = Non
               "congruence of (9) used in the proof of Theorem 2.",
               ""]
     lines += two_dof_sections(docs, two_dof_cohorts, two_dof_patients)
+    lines += ["", *imc_sections(docs)]
     out = docs / "synthesis.md"
     out.write_text("\n".join(lines), encoding="utf-8")
     return out
