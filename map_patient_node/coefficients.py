@@ -88,12 +88,25 @@ def patient_rngs(seed: int) -> tuple[np.random.Generator, np.random.Generator]:
     return seed_sequence_rngs(np.random.SeedSequence(seed))
 
 
+def cohort_member(seed: int, index: int) -> tuple[PatientCoefficients, np.random.SeedSequence]:
+    """Patient ``index`` of the cohort drawn from ``seed``, without drawing the ones before it.
+
+    Equal to ``draw_cohort(index + 1, seed)[index]`` (child ``index`` of ``SeedSequence(seed)``,
+    made as ``spawn`` makes it), at a cost that does not grow with ``index``.
+    """
+    if isinstance(index, bool) or not isinstance(index, int | np.integer) or index < 0:
+        raise ValueError(f"index={index!r}: must be a non-negative integer")
+    child = _child(np.random.SeedSequence(seed), int(index))
+    return PatientCoefficients.draw(seed_sequence_rngs(child)[0]), child
+
+
 def draw_cohort(n: int, seed: int) -> list[tuple[PatientCoefficients, np.random.SeedSequence]]:
     """Draw ``n`` patients from Table I, reproducibly and prefix-stably.
 
     Patient ``i`` uses child ``i`` of ``SeedSequence(seed)``; its coefficients come from that
     child's first child stream and its noise should come from the second
-    (``seed_sequence_rngs(child)[1]``), so patient ``i`` is the same whatever ``n``.
+    (``seed_sequence_rngs(child)[1]``), so patient ``i`` is the same whatever ``n``
+    (:func:`cohort_member` gives one patient alone).
 
     Returns
     -------
@@ -101,5 +114,4 @@ def draw_cohort(n: int, seed: int) -> list[tuple[PatientCoefficients, np.random.
     """
     if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 0:
         raise ValueError(f"n={n!r}: must be a non-negative integer")
-    children = np.random.SeedSequence(seed).spawn(int(n))
-    return [(PatientCoefficients.draw(seed_sequence_rngs(ch)[0]), ch) for ch in children]
+    return [cohort_member(seed, i) for i in range(int(n))]

@@ -21,7 +21,7 @@ from map_interfaces.scenario import OracleErrorSpec, Scenario
 from map_interfaces.values import SchedulingParameters
 from map_patient_node.coefficients import (
     PatientCoefficients,
-    draw_cohort,
+    cohort_member,
     patient_rngs,
     seed_sequence_rngs,
 )
@@ -33,7 +33,7 @@ def patient_coefficients(scenario: Scenario) -> PatientCoefficients:
     """The scenario's patient coefficients (fixed, or drawn for ``cohort_index`` from the seed)."""
     spec = scenario.patient
     if spec.kind == "cohort":
-        coefficients, _ = draw_cohort(spec.cohort_index + 1, scenario.seed)[spec.cohort_index]
+        coefficients, _ = cohort_member(scenario.seed, spec.cohort_index)
         return coefficients
     return PatientCoefficients(**spec.coefficients.model_dump())
 
@@ -66,8 +66,7 @@ def noise_rng(scenario: Scenario) -> np.random.Generator:
     the cohort size or the worker that runs it.
     """
     if scenario.patient.kind == "cohort":
-        i = scenario.patient.cohort_index
-        _, child = draw_cohort(i + 1, scenario.seed)[i]
+        _, child = cohort_member(scenario.seed, scenario.patient.cohort_index)
         return seed_sequence_rngs(child)[1]
     return patient_rngs(scenario.seed)[1]
 

@@ -112,3 +112,18 @@ def test_patient_rngs_match_spawn() -> None:
     sa, sb = np.random.SeedSequence(123).spawn(2)
     assert a.random() == np.random.default_rng(sa).random()
     assert b.random() == np.random.default_rng(sb).random()
+
+
+def test_cohort_member_is_the_drawn_cohort_member() -> None:
+    """One patient alone (cohort_member) equals that member of the drawn cohort, coefficients
+    and noise stream: a study of 10,000 patients need not draw 10,000 patients per patient."""
+    from map_patient_node.coefficients import cohort_member
+
+    cohort = np.random.SeedSequence(7).spawn(40)  # spawn as numpy defines it
+    for i in (0, 1, 17, 39):
+        coef, child = cohort_member(7, i)
+        assert coef == PatientCoefficients.draw(seed_sequence_rngs(cohort[i])[0])
+        assert child.spawn_key == cohort[i].spawn_key and child.entropy == cohort[i].entropy
+        np.testing.assert_array_equal(seed_sequence_rngs(child)[1].standard_normal(5),
+                                      seed_sequence_rngs(cohort[i])[1].standard_normal(5))
+    assert draw_cohort(3, 7)[2][0] == cohort_member(7, 2)[0]
