@@ -44,6 +44,7 @@ from scenarios.engine.closed_loop import simulate
 from scenarios.engine.law_options import with_law_params
 from scenarios.engine.metrics import compute_metrics, delay_jump_metrics, estimation_metrics
 from scenarios.studies.envelope import DesignEnvelope, design_envelope, exposure_flags
+from scenarios.studies.rare_events import harm_values
 from scheduling_estimator.estimator import source_fingerprint
 
 RECORD_SCHEMA = 1
@@ -158,18 +159,14 @@ def oscillation_crossings(t_s: np.ndarray, y: np.ndarray, r: np.ndarray, band_mm
     only after the first time the response reached the new reference; 0 for a monotone response,
     one per overshoot, more when the loop oscillates.
     """
-    e = y - r
-    starts = [0, *(np.flatnonzero(np.diff(r) != 0) + 1).tolist(), len(e)]
-    count = 0
-    for a, b in zip(starts[:-1], starts[1:], strict=False):
-        state = 0
-        for v in e[a:b]:
-            s = 1 if v > band_mmhg else (-1 if v < -band_mmhg else 0)
-            if s and state and s != state:
-                count += 1
-            if s:
-                state = s
-    return count
+    e = np.asarray(y, dtype=float) - np.asarray(r, dtype=float)
+    side = np.where(e > band_mmhg, 1, np.where(e < -band_mmhg, -1, 0))
+    segment = np.zeros(e.size, dtype=np.int64)
+    segment[np.flatnonzero(np.diff(r) != 0) + 1] = 1
+    segment = np.cumsum(segment)  # the reference segment of each sample
+    outside = np.flatnonzero(side)  # samples outside the band: a crossing is a change of side
+    s, g = side[outside], segment[outside]  # between consecutive ones of the same segment
+    return int(np.count_nonzero((s[1:] != s[:-1]) & (g[1:] == g[:-1])))
 
 
 def _max_abs_rate(x: np.ndarray, t: np.ndarray) -> float:
@@ -204,6 +201,7 @@ def run_values(series: Mapping[str, np.ndarray], scenario: Scenario) -> dict[str
         max_abs_dtau_dt_s_per_s=_max_abs_rate(tau, t),
         scheduling_clamped_samples=float(np.sum(series["scheduling_clamped"])),
     )
+    out.update(harm_values(series, scenario))  # the rare-event quantities (scenarios.studies.rare_events)
     out["scheduled_on_estimator"] = float(scenario.scheduling.source == "estimator")
     if scenario.scheduling.source == "estimator":  # the estimates' accuracy, prefixed est_
         out.update({f"est_{k}": float(v) if isinstance(v, int | float) else math.nan

@@ -87,6 +87,36 @@ def cmd_cohort(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_trial(args: argparse.Namespace) -> int:
+    from scenarios.studies.trial import TrialSpec, run_trial
+
+    controllers = tuple(canonical(c) for c in split_list([args.controllers]))
+    spec = TrialSpec(n_patients=args.patients, scenarios=tuple(split_list(args.scenario)
+                                                               or DEFAULT_SCENARIOS),
+                     controllers=controllers, seed=args.seed, duration_s=args.duration_s,
+                     scheduling=args.scheduling, law_params=law_params(args, controllers),
+                     series_patients=tuple(int(p) for p in split_list([args.series_patients])),
+                     engine=args.engine)
+    grid = load_gain_grid(args.gain_grid) if args.gain_grid else None
+    run = run_trial(spec, args.out, workers=args.workers, scheduler=args.scheduler,
+                    chunk_size=args.chunk_size, gain_grid=grid, in_process=args.in_process,
+                    progress=not args.quiet)
+    where = "in-process" if args.in_process else (args.scheduler or f"LocalCluster({args.workers})")
+    rate = run.patient_steps / run.compute_time_s if run.compute_time_s > 0 else 0.0
+    print(f"trial: {run.n_chunks} chunks ({run.n_executed} executed, {run.n_skipped} already "
+          f"done) on {where}, {spec.engine} engine: {run.wall_time_s:.1f} s wall, "
+          f"{run.patient_steps:,} patient-steps executed ({rate / 1e6:.2f} M/s)")
+    for e in run.errors:
+        print(f"  lost: {e}", file=sys.stderr)
+    if run.outputs is None:
+        print(f"trial: incomplete, {len(run.missing)} chunks missing; re-run the same command to "
+              "resume", file=sys.stderr)
+        return 1
+    for key in ("per_patient", "bands", "rare_events_md", "summary_md"):
+        print(run.outputs.files[key])
+    return 0
+
+
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from scenarios.studies.reproduction import reproduce
 
@@ -155,7 +185,8 @@ def cmd_estimation(args: argparse.Namespace) -> int:
 def add_subcommands(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     """Register ``cohort`` and ``reproduce`` on the ``map-testbed`` parser."""
     p = subparsers.add_parser(
-        "cohort", help="run a seeded virtual cohort (LPV vs PI) on Dask",
+        "cohort", help="run a seeded virtual cohort (LPV vs PI) on Dask, one task per run "
+                       "(per-run engine; `trial` is the batched path)",
         description="Draw N patients from Table I (patient i = cohort_index i of the cohort drawn "
                     "from --seed), run every SCENARIO with every controller in parallel on Dask, and "
                     "write DIR/per_patient.{csv,parquet}, DIR/cohort_*.png, DIR/cohort_summary.{md,json}. "
@@ -179,6 +210,45 @@ def add_subcommands(subparsers: argparse._SubParsersAction) -> None:  # type: ig
     p.add_argument("--duration-s", type=_positive_float, help="shorten every run [s] (quick looks)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_cohort)
+
+    t = subparsers.add_parser(
+        "trial", help="an in-silico trial on the batched engine: thousands of patients, rare-event "
+                      "bounds, percentile bands (Dask, resumable)",
+        description="Run patients 0..N-1 of the Table-I cohort drawn from --seed through every "
+                    "SCENARIO with every law, a chunk of patients per Dask task, on the batched "
+                    "engine (a law without a batched step runs per patient, said once). Write "
+                    "DIR/per_patient.parquet, DIR/bands.parquet and DIR/bands_<scenario>.png "
+                    "(5/25/50/75/95 %% of MAP and infusion per step), DIR/rare_events.{csv,md} "
+                    "(exact 95 %% upper bounds), DIR/trial_summary.{md,json}, and the full series "
+                    "of --series-patients. Re-running the same command resumes (finished chunks "
+                    "are skipped). `cohort` is the per-run path with per-run files; docs/trial.md.")
+    t.add_argument("scenario", nargs="*", metavar="SCENARIO",
+                   help="scenario file or shipped name; repeat or comma-separate "
+                        f"(default: {','.join(DEFAULT_SCENARIOS)}); fault scenarios are refused")
+    t.add_argument("--patients", type=_positive_int, required=True, help="trial size N (>= 1)")
+    t.add_argument("--controllers", default="lpv,pi,manual,smith-pi,lpv-2dof",
+                   help=f"comma list of laws: {','.join(available())} or "
+                        "package.module:Class / file.py:Class (default: every built-in law)")
+    add_law_arguments(t)
+    t.add_argument("--seed", type=_non_negative_int, default=0, help="cohort seed (default: 0)")
+    t.add_argument("--scheduling", choices=("oracle", "estimator"),
+                   help="schedule every law on the oracle or on the scheduling estimator "
+                        "(default: each scenario's scheduling.source)")
+    t.add_argument("--out", required=True, help="output folder (resumable)")
+    t.add_argument("--workers", type=_positive_int, default=2,
+                   help="LocalCluster worker processes, one thread each (default: 2)")
+    t.add_argument("--scheduler", metavar="ADDRESS", help="use an existing Dask scheduler instead")
+    t.add_argument("--in-process", action="store_true", help="no Dask: run the chunks here")
+    t.add_argument("--chunk-size", type=_positive_int, default=200,
+                   help="patients per task (results do not depend on it; default: 200)")
+    t.add_argument("--series-patients", default="0",
+                   help="comma list of patients whose full series are written (default: 0)")
+    t.add_argument("--engine", choices=("batched", "per-run"), default="batched",
+                   help="batched (default) or per-run (every run on the reference engine)")
+    t.add_argument("--gain-grid", metavar="PATH", help="LPV gain grid (default: the shipped grid)")
+    t.add_argument("--duration-s", type=_positive_float, help="shorten every run [s] (quick looks)")
+    t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.set_defaults(func=cmd_trial)
 
     p = subparsers.add_parser(
         "reproduce", help="regenerate docs/reproduction.md and its figures",

@@ -213,34 +213,3 @@ def simulate_batch(scenario: Scenario, draws: Sequence[pk.PatientDraw], controll
                     hold_rate, act_mode, alarms, delivered, rec, rec_i)
     source = "estimator" if use_est else "oracle"
     return BatchSeries(scenario, controller, t_rec, ref, d_o, rec, rec_i, source)
-
-
-def batch_from_records(scenario: Scenario, controller: str,
-                       runs: Sequence[Sequence[StepRecord]]) -> BatchSeries:
-    """A :class:`BatchSeries` of per-run results (the rows of :func:`closed_loop.simulate`).
-
-    For the patients a trial runs per patient (a law without a batched step, a scenario the
-    batched loop does not model); every run must be complete. Alarm kinds outside the
-    supervisor's (none in an in-process run) are not kept.
-    """
-    n, n_steps = len(runs), scenario.n_steps
-    rec = np.zeros((stk.N_REC, n, n_steps))
-    rec_i = np.zeros((stk.N_REC_I, n, n_steps), dtype=np.int32)
-    codes = {kind.value: code for code, kind in sk.ALARM_ORDER}
-    modes = {m.value: j for j, m in enumerate(sk.MODES)}
-    for i, records in enumerate(runs):
-        if len(records) != n_steps:
-            raise ValueError(f"patient {i}: {len(records)} rows, expected {n_steps}")
-        for j, c in enumerate(FLOAT_COLUMNS):
-            rec[j, i] = [getattr(r, c) for r in records]
-        rec_i[stk.RI_MODE, i] = [modes[r.mode] for r in records]
-        rec_i[stk.RI_SATURATED, i] = [r.saturated for r in records]
-        rec_i[stk.RI_CLAMPED, i] = [r.scheduling_clamped for r in records]
-        rec_i[stk.RI_ALARMS, i] = [sum(1 << codes[a] for a in r.alarms.split("|") if a in codes)
-                                   for r in records]
-    first = runs[0] if runs else []
-    t = np.array([r.t_s for r in first]) if n else np.arange(n_steps) * scenario.control_period_s
-    ref = np.array([r.reference_mmhg for r in first]) if n else np.zeros(n_steps)
-    d_o = np.array([r.output_disturbance_mmhg for r in first]) if n else np.zeros(n_steps)
-    source = first[0].scheduling_source if n and first else "oracle"
-    return BatchSeries(scenario, controller, t, ref, d_o, rec, rec_i, source)

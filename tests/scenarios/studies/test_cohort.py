@@ -91,6 +91,34 @@ def test_oscillation_crossings_counts_reference_crossings() -> None:
     assert oscillation_crossings(t, osc, r) == expected
 
 
+def _crossings_one_by_one(y: np.ndarray, r: np.ndarray, band: float) -> int:
+    """The definition, sample by sample: a change of side of the band, counted per segment."""
+    e = y - r
+    starts = [0, *(np.flatnonzero(np.diff(r) != 0) + 1).tolist(), len(e)]
+    count = 0
+    for a, b in zip(starts[:-1], starts[1:], strict=False):
+        state = 0
+        for v in e[a:b]:
+            s = 1 if v > band else (-1 if v < -band else 0)
+            if s and state and s != state:
+                count += 1
+            if s:
+                state = s
+    return count
+
+
+def test_oscillation_crossings_equals_the_sample_by_sample_definition() -> None:
+    rng = np.random.default_rng(4)
+    for _ in range(40):
+        n = int(rng.integers(1, 300))
+        r = np.repeat(rng.choice([70.0, 80.0, 90.0], size=6), n // 6 + 1)[:n]
+        y = r + rng.normal(0.0, 1.5, n)
+        y[rng.random(n) < 0.02] = np.nan
+        for band in (0.0, 1.0):
+            assert oscillation_crossings(np.arange(n), y, r, band) == \
+                _crossings_one_by_one(y, r, band)
+
+
 # --- design envelope -------------------------------------------------------------------------------
 
 def test_design_envelope_reads_the_grid_and_falls_back_to_defaults(test_grid: GainGrid) -> None:

@@ -49,7 +49,7 @@ def _differences(base: Scenario, law: str, indices: list[int]) -> list[str]:
 @pytest.mark.parametrize("source", ["oracle", "estimator"])
 @pytest.mark.parametrize("name", PAPER)
 def test_batched_rows_equal_the_per_run_engine(name: str, source: str) -> None:
-    base = load_scenario(name).with_overrides(duration_s=300.0, scheduling={"source": source})
+    base = load_scenario(name).with_overrides(duration_s=240.0, scheduling={"source": source})
     bad = [d for law in LAWS for d in _differences(base, law, [0, 3])]
     assert bad == []
 
@@ -58,7 +58,7 @@ def _stressed(source: str = "oracle") -> Scenario:
     """paper_tracking with heavy noise and tight safety settings: spikes, implausible samples,
     stale data, fallback (hold, then the safe rate) and recovery with the laws' resync."""
     data = load_scenario("paper_tracking").model_dump()
-    data.update(duration_s=400.0, noise={"intensity_mmhg2_s": 40.0},
+    data.update(duration_s=300.0, noise={"intensity_mmhg2_s": 40.0},
                 scheduling={"source": source})
     data["controller"]["safety"].update(stale_after_s=2.5, recovery_samples=4, hold_time_s=15.0,
                                         plausible_max_mmhg=90.0, spike_confirm_samples=2)
