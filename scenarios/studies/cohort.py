@@ -93,24 +93,29 @@ class CohortSpec:
     law_params: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if isinstance(self.n_patients, bool) or not isinstance(self.n_patients, int) \
-                or self.n_patients < 1:
-            raise CohortError(f"patients: must be a positive integer, got {self.n_patients!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise CohortError(f"seed: must be a non-negative integer, got {self.seed!r}")
-        if not self.scenarios:
-            raise CohortError("scenarios: at least one scenario is required")
-        if not self.controllers:
-            raise CohortError("controllers: at least one controller is required")
-        for c in self.controllers:
-            try:
-                resolve(c)
-            except ControllerConfigError as exc:
-                raise CohortError(f"controllers: {exc}") from None
-        if len(set(self.controllers)) != len(self.controllers):
-            raise CohortError(f"controllers: duplicate entries in {list(self.controllers)}")
-        if self.duration_s is not None and not (math.isfinite(self.duration_s) and self.duration_s > 0):
-            raise CohortError(f"duration_s: must be a positive number, got {self.duration_s!r}")
+        check_study(self.n_patients, self.seed, self.scenarios, self.controllers, self.duration_s)
+
+
+def check_study(n_patients: int, seed: int, scenarios: Sequence[str], controllers: Sequence[str],
+                duration_s: float | None) -> None:
+    """The fields a cohort and a trial share; :class:`CohortError` naming the field."""
+    if isinstance(n_patients, bool) or not isinstance(n_patients, int) or n_patients < 1:
+        raise CohortError(f"patients: must be a positive integer, got {n_patients!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise CohortError(f"seed: must be a non-negative integer, got {seed!r}")
+    if not scenarios:
+        raise CohortError("scenarios: at least one scenario is required")
+    if not controllers:
+        raise CohortError("controllers: at least one controller is required")
+    for c in controllers:
+        try:
+            resolve(c)
+        except ControllerConfigError as exc:
+            raise CohortError(f"controllers: {exc}") from None
+    if len(set(controllers)) != len(controllers):
+        raise CohortError(f"controllers: duplicate entries in {list(controllers)}")
+    if duration_s is not None and not (math.isfinite(duration_s) and duration_s > 0):
+        raise CohortError(f"duration_s: must be a positive number, got {duration_s!r}")
 
 
 def patient_scenario(scenario: Scenario | str | Path, patient_index: int, seed: int, *,

@@ -182,6 +182,28 @@ def cmd_estimation(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_study_arguments(p: argparse.ArgumentParser, controllers: str, what: str, *,
+                         scenario_note: str = "") -> None:
+    """The options a cohort and a trial share (scenarios, patients, laws, seed, Dask, output)."""
+    p.add_argument("scenario", nargs="*", metavar="SCENARIO",
+                   help="scenario file or shipped name; repeat or comma-separate "
+                        f"(default: {','.join(DEFAULT_SCENARIOS)}){scenario_note}")
+    p.add_argument("--patients", type=_positive_int, required=True, help=f"{what} size N (>= 1)")
+    p.add_argument("--controllers", default=controllers,
+                   help=f"comma list of laws: {','.join(available())} or "
+                        f"package.module:Class / file.py:Class (default: {controllers})")
+    add_law_arguments(p)
+    p.add_argument("--seed", type=_non_negative_int, default=0, help="cohort seed (default: 0)")
+    p.add_argument("--out", required=True, help="output folder (resumable)")
+    p.add_argument("--workers", type=_positive_int, default=2,
+                   help="LocalCluster worker processes, one thread each (default: 2)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="use an existing Dask scheduler instead")
+    p.add_argument("--in-process", action="store_true", help="no Dask: run sequentially here")
+    p.add_argument("--gain-grid", metavar="PATH", help="LPV gain grid (default: the shipped grid)")
+    p.add_argument("--duration-s", type=_positive_float, help="shorten every run [s] (quick looks)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
 def add_subcommands(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     """Register ``cohort`` and ``reproduce`` on the ``map-testbed`` parser."""
     p = subparsers.add_parser(
@@ -191,24 +213,7 @@ def add_subcommands(subparsers: argparse._SubParsersAction) -> None:  # type: ig
                     "from --seed), run every SCENARIO with every controller in parallel on Dask, and "
                     "write DIR/per_patient.{csv,parquet}, DIR/cohort_*.png, DIR/cohort_summary.{md,json}. "
                     "Re-running the same command resumes: finished runs (DIR/runs/...) are skipped.")
-    p.add_argument("scenario", nargs="*", metavar="SCENARIO",
-                   help="scenario file or shipped name; repeat or comma-separate "
-                        f"(default: {','.join(DEFAULT_SCENARIOS)})")
-    p.add_argument("--patients", type=_positive_int, required=True, help="cohort size N (>= 1)")
-    p.add_argument("--controllers", default=",".join(DEFAULT_CONTROLLERS),
-                   help=f"comma list of laws: {','.join(available())} or "
-                        "package.module:Class / file.py:Class "
-                        f"(default: {','.join(DEFAULT_CONTROLLERS)})")
-    add_law_arguments(p)
-    p.add_argument("--seed", type=_non_negative_int, default=0, help="cohort seed (default: 0)")
-    p.add_argument("--out", required=True, help="output folder (resumable)")
-    p.add_argument("--workers", type=_positive_int, default=2,
-                   help="LocalCluster worker processes, one thread each (default: 2)")
-    p.add_argument("--scheduler", metavar="ADDRESS", help="use an existing Dask scheduler instead")
-    p.add_argument("--in-process", action="store_true", help="no Dask: run sequentially here (debug)")
-    p.add_argument("--gain-grid", metavar="PATH", help="LPV gain grid (default: the shipped grid)")
-    p.add_argument("--duration-s", type=_positive_float, help="shorten every run [s] (quick looks)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_study_arguments(p, ",".join(DEFAULT_CONTROLLERS), "cohort")
     p.set_defaults(func=cmd_cohort)
 
     t = subparsers.add_parser(
@@ -222,32 +227,17 @@ def add_subcommands(subparsers: argparse._SubParsersAction) -> None:  # type: ig
                     "(exact 95 %% upper bounds), DIR/trial_summary.{md,json}, and the full series "
                     "of --series-patients. Re-running the same command resumes (finished chunks "
                     "are skipped). `cohort` is the per-run path with per-run files; docs/trial.md.")
-    t.add_argument("scenario", nargs="*", metavar="SCENARIO",
-                   help="scenario file or shipped name; repeat or comma-separate "
-                        f"(default: {','.join(DEFAULT_SCENARIOS)}); fault scenarios are refused")
-    t.add_argument("--patients", type=_positive_int, required=True, help="trial size N (>= 1)")
-    t.add_argument("--controllers", default="lpv,pi,manual,smith-pi,lpv-2dof",
-                   help=f"comma list of laws: {','.join(available())} or "
-                        "package.module:Class / file.py:Class (default: every built-in law)")
-    add_law_arguments(t)
-    t.add_argument("--seed", type=_non_negative_int, default=0, help="cohort seed (default: 0)")
+    _add_study_arguments(t, "lpv,pi,manual,smith-pi,lpv-2dof", "trial",
+                         scenario_note="; fault scenarios are refused")
     t.add_argument("--scheduling", choices=("oracle", "estimator"),
                    help="schedule every law on the oracle or on the scheduling estimator "
                         "(default: each scenario's scheduling.source)")
-    t.add_argument("--out", required=True, help="output folder (resumable)")
-    t.add_argument("--workers", type=_positive_int, default=2,
-                   help="LocalCluster worker processes, one thread each (default: 2)")
-    t.add_argument("--scheduler", metavar="ADDRESS", help="use an existing Dask scheduler instead")
-    t.add_argument("--in-process", action="store_true", help="no Dask: run the chunks here")
-    t.add_argument("--chunk-size", type=_positive_int, default=200,
-                   help="patients per task (results do not depend on it; default: 200)")
+    t.add_argument("--chunk-size", type=_positive_int, default=100,
+                   help="patients per task (results do not depend on it; default: 100)")
     t.add_argument("--series-patients", default="0",
                    help="comma list of patients whose full series are written (default: 0)")
     t.add_argument("--engine", choices=("batched", "per-run"), default="batched",
                    help="batched (default) or per-run (every run on the reference engine)")
-    t.add_argument("--gain-grid", metavar="PATH", help="LPV gain grid (default: the shipped grid)")
-    t.add_argument("--duration-s", type=_positive_float, help="shorten every run [s] (quick looks)")
-    t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(func=cmd_trial)
 
     p = subparsers.add_parser(

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
-from scipy.stats import beta
+from scipy.special import betaincinv
 
 from lpv_controller_node.step import controller_config
 from map_interfaces.scenario import Scenario
@@ -68,7 +68,7 @@ def clopper_pearson_upper(k: int, n: int, confidence: float = CONFIDENCE) -> flo
         raise ValueError(f"k={k!r}, n={n!r}: need 0 <= k <= n and n > 0")
     if k == n:
         return 1.0
-    return float(beta.ppf(confidence, k + 1, n - k))
+    return float(betaincinv(k + 1, n - k, confidence))  # the Beta(k + 1, n - k) quantile
 
 
 def rare_event_table(per_patient: pd.DataFrame, confidence: float = CONFIDENCE) -> pd.DataFrame:

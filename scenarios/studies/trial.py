@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import sys
 import time
 from collections.abc import Mapping
@@ -38,8 +37,8 @@ import numpy as np
 import pandas as pd
 
 from lpv_controller_node.gain_grid import GainGrid
-from lpv_controller_node.registry import BUILTIN, fingerprint, resolve, slug
-from map_interfaces.errors import CohortError, ControlLawError, ControllerConfigError
+from lpv_controller_node.registry import BUILTIN, fingerprint, slug
+from map_interfaces.errors import CohortError, ControlLawError
 from map_interfaces.scenario import Scenario
 from map_patient_node.coefficients import cohort_member
 from scenarios.engine.batch import patient_kernel as pk
@@ -49,6 +48,8 @@ from scenarios.engine.closed_loop import StepRecord, simulate
 from scenarios.engine.law_options import scheduling_override, with_law_params
 from scenarios.studies.cohort import (
     DEFAULT_SCENARIOS,
+    CohortSpec,
+    check_study,
     dask_client,
     grid_fingerprint,
     load_scenarios,
@@ -57,12 +58,13 @@ from scenarios.studies.cohort import (
     run_values,
     series_of,
 )
+from scenarios.studies.envelope import design_envelope, exposure_flags
 from scheduling_estimator.estimator import source_fingerprint
 
 TRIAL_SCHEMA = 1
 #: every built-in law
 TRIAL_CONTROLLERS = tuple(BUILTIN)
-DEFAULT_CHUNK_SIZE = 200
+DEFAULT_CHUNK_SIZE = 100
 ENGINES = ("batched", "per-run")
 
 
@@ -89,24 +91,8 @@ class TrialSpec:
     engine: str = "batched"
 
     def __post_init__(self) -> None:
-        if isinstance(self.n_patients, bool) or not isinstance(self.n_patients, int) \
-                or self.n_patients < 1:
-            raise CohortError(f"patients: must be a positive integer, got {self.n_patients!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise CohortError(f"seed: must be a non-negative integer, got {self.seed!r}")
-        if not self.scenarios:
-            raise CohortError("scenarios: at least one scenario is required")
-        if not self.controllers or len(set(self.controllers)) != len(self.controllers):
-            raise CohortError(f"controllers: at least one, no duplicates, got "
-                              f"{list(self.controllers)}")
-        for c in self.controllers:
-            try:
-                resolve(c)
-            except ControllerConfigError as exc:
-                raise CohortError(f"controllers: {exc}") from None
-        if self.duration_s is not None and not (math.isfinite(self.duration_s)
-                                                and self.duration_s > 0):
-            raise CohortError(f"duration_s: must be a positive number, got {self.duration_s!r}")
+        check_study(self.n_patients, self.seed, self.scenarios, self.controllers,
+                    self.duration_s)
         if self.scheduling not in (None, "oracle", "estimator"):
             raise CohortError(f"scheduling: 'oracle' or 'estimator', got {self.scheduling!r}")
         if self.engine not in ENGINES:
@@ -229,6 +215,7 @@ def run_chunk(task: ChunkTask, grids: Mapping[str, GainGrid | None]) -> ChunkRes
     steps = 0
     for base in task.scenarios:
         grid = grids.get(base.name)
+        envelope = design_envelope(grid)
         n_steps = base.n_steps
         draws = pk.cohort_draws(base, task.seed, patients)
         packed = pk.pack(draws, base.control_period_s, n_steps) if task.engine == "batched" \
@@ -266,7 +253,9 @@ def run_chunk(task: ChunkTask, grids: Mapping[str, GainGrid | None]) -> ChunkRes
                 row: dict[str, Any] = {"scenario": base.name, "controller": slug(controller),
                                        "patient": i, "complete": ok, "error": error}
                 row.update({f"coef_{k}": v for k, v in coefficients[j].items()})
-                row.update(run_values(s, base) if s else {})
+                values = run_values(s, base) if s else {}
+                row.update(values)
+                row.update(exposure_flags(values, envelope))
                 rows.append(row)
                 steps += len(s["t_s"]) if s else 0
                 if i in task.series_patients:
@@ -275,6 +264,7 @@ def run_chunk(task: ChunkTask, grids: Mapping[str, GainGrid | None]) -> ChunkRes
                             [r.row() for r in records[j]], columns=StepRecord.columns()))
             bands[band_key(base.name, controller, "map")] = map_rows
             bands[band_key(base.name, controller, "infusion")] = inf_rows
+            del batch, runs, records  # this law's rows: free before the next law allocates its own
     return ChunkResult(task, pd.DataFrame(rows), bands, series, tuple(dict.fromkeys(per_patient)),
                        tuple(notes), steps, time.perf_counter() - t0)
 
@@ -329,7 +319,7 @@ def run_trial(spec: TrialSpec, out_dir: str | Path, *, workers: int = 2,
     t_wall = time.perf_counter()
     out = Path(out_dir)
     scenarios = trial_scenarios(spec)
-    grids = resolve_grids(_cohort_view(spec), gain_grid)
+    grids = trial_grids(spec, gain_grid)
     tasks = plan_chunks(spec, scenarios, grids, chunk_size)
     pending = [t for t in tasks if not outputs.chunk_done(out, t)]
     n_skipped = len(tasks) - len(pending)
@@ -390,9 +380,8 @@ def run_trial(spec: TrialSpec, out_dir: str | Path, *, workers: int = 2,
                     result)
 
 
-def _cohort_view(spec: TrialSpec) -> Any:
-    """The spec as :func:`scenarios.studies.cohort.resolve_grids` reads it."""
-    from scenarios.studies.cohort import CohortSpec
-
-    return CohortSpec(scenarios=spec.scenarios, n_patients=spec.n_patients,
+def trial_grids(spec: TrialSpec, gain_grid: GainGrid | None = None) -> dict[str, GainGrid | None]:
+    """The LPV gain grid of each scenario (``gain_grid`` for all, else each scenario's file)."""
+    view = CohortSpec(scenarios=spec.scenarios, n_patients=spec.n_patients,
                       controllers=spec.controllers, seed=spec.seed)
+    return resolve_grids(view, gain_grid)

@@ -36,7 +36,6 @@ from lpv_controller_node.registry import display_name, slug
 from map_interfaces.scenario import Scenario
 from scenarios.engine.batch.jit import FINGERPRINT as KERNELS_FINGERPRINT
 from scenarios.studies.cohort import grid_fingerprint, write_json_atomic
-from scenarios.studies.envelope import design_envelope, exposure_flags
 from scenarios.studies.rare_events import RARE_EVENTS, rare_event_markdown, rare_event_table
 
 PERCENTILES = (5, 25, 50, 75, 95)
@@ -119,16 +118,12 @@ class TrialOutputs:
     files: dict[str, Path]
 
 
-def per_patient_table(out: Path, tasks: Sequence[Any],
-                      grids: Mapping[str, GainGrid | None]) -> pd.DataFrame:
-    """The chunks' metric rows, sorted by scenario, controller, patient, with exposure flags."""
+def per_patient_table(out: Path, tasks: Sequence[Any]) -> pd.DataFrame:
+    """The chunks' metric rows, sorted by scenario, controller, patient."""
     df = pd.concat([pd.read_parquet(chunk_dir(out, t) / "metrics.parquet") for t in tasks],
                    ignore_index=True)
-    df = df.sort_values(["scenario", "controller", "patient"], kind="stable").reset_index(drop=True)
-    envelopes = {k: design_envelope(g) for k, g in grids.items()}
-    values = df.to_dict("records")
-    flags = pd.DataFrame([exposure_flags(v, envelopes[v["scenario"]]) for v in values])
-    return pd.concat([df, flags], axis=1)
+    return df.sort_values(["scenario", "controller", "patient"], kind="stable").reset_index(
+        drop=True)
 
 
 def band_table(out: Path, tasks: Sequence[Any], scenarios: Sequence[Scenario],
@@ -138,21 +133,22 @@ def band_table(out: Path, tasks: Sequence[Any], scenarios: Sequence[Scenario],
     manifests = [json.loads((chunk_dir(out, t) / "done.json").read_text(encoding="utf-8"))
                  for t in tasks]
     archives = [np.load(chunk_dir(out, t) / "bands.npz") for t in tasks]
+    n = sum(t.stop - t.start for t in tasks)
     try:
         for sc in scenarios:
             t_s = np.arange(sc.n_steps) * sc.control_period_s
+            values = np.empty((n, sc.n_steps), dtype=np.float32)  # one variable, all patients
             for c in controllers:
                 frame: dict[str, Any] = {"scenario": sc.name, "controller": slug(c), "t_s": t_s}
                 for var in BAND_VARIABLES:
                     key = f"{sc.name}|{slug(c)}|{var}"
-                    values = np.concatenate([a[m["bands"][key]] for a, m in
-                                             zip(archives, manifests, strict=True)])
+                    for t, a, m in zip(tasks, archives, manifests, strict=True):
+                        values[t.start - tasks[0].start:t.stop - tasks[0].start] = a[m["bands"][key]]
                     pct = np.empty((len(PERCENTILES), sc.n_steps))
                     for a in range(0, sc.n_steps, _STEP_BLOCK):
                         block = values[:, a:a + _STEP_BLOCK]
                         f = np.nanpercentile if np.isnan(block).any() else np.percentile
                         pct[:, a:a + _STEP_BLOCK] = f(block, PERCENTILES, axis=0)
-                    del values
                     for q, row in zip(PERCENTILES, pct, strict=True):
                         frame[f"{var}_p{q}"] = row
                 parts.append(pd.DataFrame(frame))
@@ -220,7 +216,7 @@ def assemble(out: Path, spec: Any, scenarios: Sequence[Scenario], tasks: Sequenc
     """Read every finished chunk and write the trial's tables, bands, figures (unless
     ``figures`` is false) and summary."""
     files: dict[str, Path] = {}
-    per_patient = per_patient_table(out, tasks, grids)
+    per_patient = per_patient_table(out, tasks)
     files["per_patient"] = out / "per_patient.parquet"
     _atomic(files["per_patient"], lambda p: per_patient.to_parquet(p, index=False))
     bands = band_table(out, tasks, scenarios, spec.controllers)

@@ -34,6 +34,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from lpv_controller_node.law import ControllerConfig, PumpLimits
+from scenarios.engine.batch.limits import limits_array
 
 #: built-in law name -> ``module:Class`` of its batched form, ``Class(law, n_patients)`` with the
 #: per-patient law instance (its settings have one source: the per-patient law's constructor)
@@ -80,7 +81,8 @@ class BatchLawOutput:
     ``rate_ml_per_h`` (the request; the loop clips it to the pump limits, a non-finite request
     holds the previous rate), ``u_a_ml_per_h`` and ``x_e_mmhg_s`` (recorded; NaN when not
     given), ``scheduling_clamped`` (nonzero: the law moved the scheduling point into its box).
-    The loop sets every entry to its default (NaN, NaN, NaN, 0) before each step.
+    Before each step the loop sets the active patients' entries to these defaults (NaN, NaN,
+    NaN, 0), as :class:`~lpv_controller_node.law.LawOutput` has them.
     """
 
     def __init__(self, n: int) -> None:
@@ -116,3 +118,16 @@ def batched_law(name: str, law: Any, n_patients: int) -> BatchedLaw | None:
         user: BatchedLaw = make(n_patients)
         return user
     return None
+
+
+class IntegratingBatch:
+    """The per-patient state of the lpv and pi kernels (``_IntegratingLaw``): the integrator
+    ``x_e_mmhg_s`` and the law's own last rate ``u_ml_per_h``, with the law's pump limits."""
+
+    def __init__(self, config: ControllerConfig, n: int) -> None:
+        self.lim = limits_array(config.limits, config.sample_period_s, config.anti_windup)
+        self.x_e_mmhg_s, self.u_ml_per_h = np.zeros(n), np.zeros(n)
+
+    def reset(self) -> None:
+        self.x_e_mmhg_s[:] = 0.0
+        self.u_ml_per_h[:] = 0.0

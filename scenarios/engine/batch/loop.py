@@ -202,10 +202,9 @@ def simulate_batch(scenario: Scenario, draws: Sequence[pk.PatientDraw], controll
         n_run, n_resync = stk.phase_a(k, t_grid[k], d_o[k], ref[k], oracle, pf, pc, z, use_est,
                                       *est, ss, si, cfg, delivered, inp.values, action,
                                       hold_rate, act_mode, alarms, run, resync, resync_rate,
-                                      t_rec, rec)
+                                      out.values, t_rec, rec)
         if n_resync and callable(law_resync):
             law_resync(resync_rate, inp, resync)
-        out.clear()
         if n_run:
             law.step(inp, run, out)
         law_x_e = np.asarray(getattr(law, "x_e_mmhg_s", no_x_e), dtype=float)

@@ -66,7 +66,7 @@ def _entries(fp: str) -> tuple[Any, Any]:
                 cfg: np.ndarray, delivered_prev: np.ndarray, inp: np.ndarray,
                 action: np.ndarray, hold_rate: np.ndarray, act_mode: np.ndarray,
                 alarms: np.ndarray, run: np.ndarray, resync: np.ndarray,
-                resync_rate: np.ndarray, t_rec: np.ndarray, rec: np.ndarray
+                resync_rate: np.ndarray, out: np.ndarray, t_rec: np.ndarray, rec: np.ndarray
                 ) -> tuple[int, int]:
         if len(fp) == 0:  # never: ties the cached code to the sources
             return 0, 0
@@ -101,6 +101,8 @@ def _entries(fp: str) -> tuple[Any, Any]:
                 inp[IN_K, i], inp[IN_T_LAG, i], inp[IN_TAU, i] = Kh, Th, tauh
                 inp[IN_K_SD, i], inp[IN_T_SD, i], inp[IN_TAU_SD, i] = Ksd, Tsd, tausd
                 inp[IN_PREV, i] = ss[i, sk.S_RUNNER_RATE]
+                out[OUT_RATE, i] = out[OUT_U_A, i] = out[OUT_X_E, i] = math.nan  # LawOutput
+                out[OUT_CLAMPED, i] = 0.0  # defaults
             if resync[i]:
                 n_resync += 1
                 resync_rate[i] = ss[i, sk.S_RATE]

@@ -21,7 +21,7 @@ from scenarios.studies.trial import TRIAL_CONTROLLERS, TrialRun, TrialSpec, run_
 
 ROOT = Path(__file__).resolve().parents[3]
 SHORT = 300.0
-KSCALED = f"{ROOT / 'examples' / 'batched_law.py'}:KScaledPI"
+MINIMAL_BATCHED = f"{ROOT / 'examples' / 'batched_law.py'}:BatchedMinimalPI"
 
 
 def _run(spec: TrialSpec, out: Path, **kwargs: object) -> TrialRun:
@@ -104,8 +104,8 @@ def test_a_law_without_a_batched_step_runs_per_patient_said_once(tmp_path: Path)
 
 
 def test_a_user_law_with_a_batched_step_equals_its_per_patient_step(tmp_path: Path) -> None:
-    spec = dict(n_patients=3, duration_s=SHORT, controllers=(KSCALED,),
-                law_params={KSCALED: {"kn": 4.0}})
+    spec = dict(n_patients=3, duration_s=SHORT, controllers=(MINIMAL_BATCHED,),
+                law_params={MINIMAL_BATCHED: {"kp": 5.0}})
     batched = _run(TrialSpec(**spec), tmp_path / "b")
     per_run = _run(TrialSpec(**spec, engine="per-run"), tmp_path / "r")
     assert batched.per_patient_laws == ()

@@ -23,8 +23,9 @@ from scenarios.engine.batch.law_kernel import (
     OUT_X_E,
     BatchLawInput,
     BatchLawOutput,
+    IntegratingBatch,
 )
-from scenarios.engine.batch.limits import integrating_finish, limits_array, py_max, py_min
+from scenarios.engine.batch.limits import integrating_finish, py_max, py_min
 
 # constants (prm)
 P_A, P_B, P_DC, P_BASELINE = range(4)
@@ -118,7 +119,7 @@ def _entries(fp: str) -> tuple[Any, ...]:
 _step, _resync = _entries(FINGERPRINT)
 
 
-class LPVBatch:
+class LPVBatch(IntegratingBatch):
     """``n`` LPV controllers with the gain grid and settings of ``law``."""
 
     def __init__(self, law: LPVController, n: int) -> None:
@@ -129,12 +130,7 @@ class LPVBatch:
         # the law's own ZOH coefficients of the actuator filter (one source: its constructor)
         self.prm = np.array([law._a, law._b, grid.Omega_per_s / grid.Lambda_per_s,
                              c.baseline_map_mmhg])
-        self.lim = limits_array(c.limits, c.sample_period_s, c.anti_windup)
-        self.x_e_mmhg_s, self.u_ml_per_h = np.zeros(n), np.zeros(n)
-
-    def reset(self) -> None:
-        self.x_e_mmhg_s[:] = 0.0
-        self.u_ml_per_h[:] = 0.0
+        super().__init__(c, n)
 
     def step(self, inp: BatchLawInput, active: np.ndarray, out: BatchLawOutput) -> None:
         _step(self.x_e_mmhg_s, self.u_ml_per_h, *self.axes, self.gains, self.prm, self.lim,

@@ -17,8 +17,9 @@ from scenarios.engine.batch.law_kernel import (
     OUT_X_E,
     BatchLawInput,
     BatchLawOutput,
+    IntegratingBatch,
 )
-from scenarios.engine.batch.limits import integrating_finish, limits_array
+from scenarios.engine.batch.limits import integrating_finish
 
 
 def _entries(fp: str) -> tuple[Any, ...]:
@@ -54,18 +55,12 @@ def _entries(fp: str) -> tuple[Any, ...]:
 _step, _resync = _entries(FINGERPRINT)
 
 
-class PIBatch:
+class PIBatch(IntegratingBatch):
     """``n`` PI controllers with the settings of ``law``."""
 
     def __init__(self, law: PIController, n: int) -> None:
         self.kp, self.ti = law.gains.kp_ml_per_h_per_mmhg, law.gains.ti_s
-        c = law.config
-        self.lim = limits_array(c.limits, c.sample_period_s, c.anti_windup)
-        self.x_e_mmhg_s, self.u_ml_per_h = np.zeros(n), np.zeros(n)
-
-    def reset(self) -> None:
-        self.x_e_mmhg_s[:] = 0.0
-        self.u_ml_per_h[:] = 0.0
+        super().__init__(law.config, n)
 
     def step(self, inp: BatchLawInput, active: np.ndarray, out: BatchLawOutput) -> None:
         _step(self.x_e_mmhg_s, self.u_ml_per_h, self.kp, self.ti, self.lim, inp.values, active,

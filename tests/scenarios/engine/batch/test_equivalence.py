@@ -10,6 +10,7 @@ from them. A small sample (a few patients, shortened runs) keeps the fast tier c
 from __future__ import annotations
 
 from collections import Counter
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,6 +24,8 @@ from scenarios.studies.cohort import patient_scenario
 
 PAPER = ("paper_tracking", "paper_disturbance_noise", "paper_delay_underestimate")
 LAWS = tuple(BUILTIN)  # every built-in law
+#: a user law with a batched step (numpy): the protocol, resync included
+USER_BATCHED = f"{Path(__file__).resolve().parents[4] / 'examples' / 'batched_law.py'}:BatchedMinimalPI"
 SEED = 5
 
 
@@ -75,7 +78,7 @@ def test_the_supervisors_decisions_are_the_per_run_ones(source: str) -> None:
                 seen.update(a for a in rec.alarms.split("|") if a)
     assert {"spike", "implausible_measurement", "stale_measurement", "recovered",
             "fallback_safe_rate"} <= set(seen)
-    bad = [d for law in LAWS for d in _differences(base, law, [1, 2])]
+    bad = [d for law in (*LAWS, USER_BATCHED) for d in _differences(base, law, [1, 2])]
     assert bad == []
 
 
