@@ -27,7 +27,7 @@ import sys
 import time
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -185,8 +185,8 @@ def run_values(series: Mapping[str, np.ndarray], scenario: Scenario) -> dict[str
     m = compute_metrics(t, y, r, series["infusion_ml_per_h"], list(series["mode"]), period_s=h,
                         target_band_mmhg=scenario.target_band_mmhg,
                         hypotension_threshold_mmhg=scenario.hypotension_threshold_mmhg)
-    out: dict[str, float] = {k: float(v) if isinstance(v, int | float) else math.nan
-                             for k, v in m.to_dict().items() if k != "steps"}
+    out: dict[str, float] = {f.name: float(getattr(m, f.name)) for f in fields(m)
+                             if f.name != "steps"}  # the scalar fields (NaN: not reached)
     if scenario.disturbances:
         after = t >= min(d.start_s for d in scenario.disturbances)
         out["post_disturbance_iae_mmhg_s"] = (float(np.sum(np.abs(r - y)[after]) * h) if after.any()

@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import math
 import re
+import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -76,6 +78,8 @@ def test_results_do_not_depend_on_the_chunk_size_and_resume(tmp_path: Path) -> N
         pd.testing.assert_frame_equal(getattr(whole.outputs, name), getattr(rest.outputs, name))
     again = _run(spec, tmp_path / "part", chunk_size=2)
     assert again.n_executed == 0
+    (tmp_path / "part" / "chunks" / "c000002-000004" / "done.json").unlink()  # killed mid-write
+    assert _run(spec, tmp_path / "part", chunk_size=2).n_executed == 1
     longer = TrialSpec(**{**spec.__dict__, "duration_s": SHORT + 60.0})
     assert _run(longer, tmp_path / "part", chunk_size=2).n_executed == 3  # a changed setting
 
@@ -89,6 +93,39 @@ def test_two_dask_workers_equal_one_worker_with_another_chunk_size(tmp_path: Pat
     assert one.complete and two.complete and two.n_chunks == 4
     for name in ("per_patient", "bands", "rare_events"):
         pd.testing.assert_frame_equal(getattr(one.outputs, name), getattr(two.outputs, name))
+
+
+@pytest.mark.slow
+def test_an_external_dask_scheduler_and_workers(tmp_path: Path) -> None:
+    """`--scheduler ADDRESS` with a `dask scheduler` and `dask worker` started on their own."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    address = f"tcp://127.0.0.1:{port}"
+    dask = str(Path(sys.executable).with_name("dask"))
+    procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port),
+                               "--no-dashboard"], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL)]
+    try:
+        time.sleep(3.0)
+        procs.append(subprocess.Popen([dask, "worker", address, "--nthreads", "1", "--nworkers",
+                                       "2", "--no-dashboard"], stdout=subprocess.DEVNULL,
+                                      stderr=subprocess.DEVNULL, cwd=ROOT))
+        spec = TrialSpec(n_patients=5, duration_s=120.0, controllers=("pi", "lpv-2dof"),
+                         scenarios=("paper_disturbance_noise",))
+        external = run_trial(spec, tmp_path / "x", scheduler=address, chunk_size=2,
+                             progress=False, figures=False)
+        local = _run(spec, tmp_path / "l", chunk_size=5)
+        assert external.complete and external.n_executed == 3
+        pd.testing.assert_frame_equal(external.outputs.per_patient, local.outputs.per_patient)
+        pd.testing.assert_frame_equal(external.outputs.bands, local.outputs.bands)
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
 
 
 def test_a_law_without_a_batched_step_runs_per_patient_said_once(tmp_path: Path) -> None:
