@@ -92,13 +92,19 @@ def rare_event_table(per_patient: pd.DataFrame, confidence: float = CONFIDENCE) 
                                        "events", "rate", "upper_95"])
 
 
+def _percent(rate: float) -> str:
+    """A rate in percent with two significant digits and no exponent."""
+    v = 100.0 * rate
+    return f"{v:.0f}" if v >= 10.0 else (f"{v:.1f}" if v >= 1.0 else f"{v:.2g}")
+
+
 def rare_event_markdown(table: pd.DataFrame) -> str:
     """The table as Markdown: one row per scenario and controller, one column per event
-    (``events / patients (upper bound)``)."""
+    (``events (<= upper bound on the rate)``)."""
     head = "| scenario | controller | patients | " + " | ".join(e.label for e in RARE_EVENTS) + " |"
     lines = [head, "|" + "---|" * (3 + len(RARE_EVENTS))]
     for (scenario, controller), group in table.groupby(["scenario", "controller"], sort=True):
-        cells = {r.event: f"{r.events} (< {100 * r.upper_95:.2g} %)" for r in group.itertuples()}
+        cells = {r.event: f"{r.events} (<= {_percent(r.upper_95)} %)" for r in group.itertuples()}
         n = int(group["patients"].iloc[0])
         lines.append(f"| {scenario} | {controller} | {n} | "
                      + " | ".join(cells[e.name] for e in RARE_EVENTS) + " |")

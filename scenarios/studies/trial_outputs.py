@@ -126,36 +126,48 @@ def per_patient_table(out: Path, tasks: Sequence[Any]) -> pd.DataFrame:
         drop=True)
 
 
+def _percentiles(values: np.ndarray) -> np.ndarray:
+    """:data:`PERCENTILES` of ``values`` (patients, steps) at every step, a block at a time."""
+    pct = np.empty((len(PERCENTILES), values.shape[1]))
+    for start in range(0, values.shape[1], _STEP_BLOCK):
+        block = values[:, start:start + _STEP_BLOCK]
+        f = np.nanpercentile if np.isnan(block).any() else np.percentile  # NaN: incomplete runs
+        pct[:, start:start + _STEP_BLOCK] = f(block, PERCENTILES, axis=0)
+    return pct
+
+
 def band_table(out: Path, tasks: Sequence[Any], scenarios: Sequence[Scenario],
-               controllers: Sequence[str]) -> pd.DataFrame:
-    """Percentiles of the true MAP and the infusion over all patients, per step."""
-    parts = []
+               controllers: Sequence[str], threads: int = 2) -> pd.DataFrame:
+    """Percentiles of the true MAP and the infusion over all patients, per step.
+
+    One (scenario, controller) at a time per thread (numpy's partition releases the GIL); each
+    holds one variable of all patients (float32) while it works.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
     manifests = [json.loads((chunk_dir(out, t) / "done.json").read_text(encoding="utf-8"))
                  for t in tasks]
-    archives = [np.load(chunk_dir(out, t) / "bands.npz") for t in tasks]
     n = sum(t.stop - t.start for t in tasks)
-    try:
-        for sc in scenarios:
-            t_s = np.arange(sc.n_steps) * sc.control_period_s
-            values = np.empty((n, sc.n_steps), dtype=np.float32)  # one variable, all patients
-            for c in controllers:
-                frame: dict[str, Any] = {"scenario": sc.name, "controller": slug(c), "t_s": t_s}
-                for var in BAND_VARIABLES:
-                    key = f"{sc.name}|{slug(c)}|{var}"
-                    for t, a, m in zip(tasks, archives, manifests, strict=True):
-                        values[t.start - tasks[0].start:t.stop - tasks[0].start] = a[m["bands"][key]]
-                    pct = np.empty((len(PERCENTILES), sc.n_steps))
-                    for a in range(0, sc.n_steps, _STEP_BLOCK):
-                        block = values[:, a:a + _STEP_BLOCK]
-                        f = np.nanpercentile if np.isnan(block).any() else np.percentile
-                        pct[:, a:a + _STEP_BLOCK] = f(block, PERCENTILES, axis=0)
-                    for q, row in zip(PERCENTILES, pct, strict=True):
-                        frame[f"{var}_p{q}"] = row
-                parts.append(pd.DataFrame(frame))
-    finally:
-        for a in archives:
-            a.close()
-    return pd.concat(parts, ignore_index=True)
+
+    def one(job: tuple[Scenario, str]) -> pd.DataFrame:
+        sc, c = job
+        frame: dict[str, Any] = {"scenario": sc.name, "controller": slug(c),
+                                 "t_s": np.arange(sc.n_steps) * sc.control_period_s}
+        values = np.empty((n, sc.n_steps), dtype=np.float32)
+        for var in BAND_VARIABLES:
+            key = f"{sc.name}|{slug(c)}|{var}"
+            row = 0
+            for t, m in zip(tasks, manifests, strict=True):
+                with np.load(chunk_dir(out, t) / "bands.npz") as archive:
+                    values[row:row + t.stop - t.start] = archive[m["bands"][key]]
+                row += t.stop - t.start
+            for q, p in zip(PERCENTILES, _percentiles(values), strict=True):
+                frame[f"{var}_p{q}"] = p
+        return pd.DataFrame(frame)
+
+    jobs = [(sc, c) for sc in scenarios for c in controllers]
+    with ThreadPoolExecutor(max_workers=max(1, threads)) as pool:
+        return pd.concat(list(pool.map(one, jobs)), ignore_index=True)
 
 
 def plot_bands(bands: pd.DataFrame, scenario: Scenario, n_patients: int, path: Path) -> Path:

@@ -98,6 +98,12 @@ def test_a_delay_jump_is_mirrored() -> None:
     assert _differences(parse_scenario(data), "lpv-2dof", [0, 1]) == []
 
 
+def test_lpv_2dof_prunes_its_stored_samples_as_the_law_does() -> None:
+    """Past 4096 samples the law drops its oldest reference-model samples; so does the kernel."""
+    base = load_scenario("paper_tracking").with_overrides(duration_s=4400.0)
+    assert _differences(base, "lpv-2dof", [2]) == []
+
+
 def test_faults_and_frozen_parameters_are_refused_with_the_field() -> None:
     spike = load_scenario("spike")
     with pytest.raises(BatchUnsupported, match="faults"):
