@@ -139,17 +139,19 @@ def _worst(a: pd.DataFrame, b: pd.DataFrame) -> tuple[dict[str, float], list[str
 
 def check(n: int, workers: int) -> int:
     print(_uptime())
+    chunk = max(1, n // (4 * workers))  # enough tasks to keep every worker busy
     passed = True
     for source in ("oracle", "estimator"):
         spec = dict(n_patients=n, scheduling=source, series_patients=(0, n - 1), seed=SEED)
         with tempfile.TemporaryDirectory(prefix="trial_check_") as tmp:
             w = time.perf_counter()
             batched = run_trial(TrialSpec(**spec), Path(tmp) / "b", workers=workers,
-                                progress=False, figures=False)
+                                chunk_size=chunk, progress=False, figures=False)
             tb = time.perf_counter() - w
             w = time.perf_counter()
             per_run = run_trial(TrialSpec(**spec, engine="per-run"), Path(tmp) / "r",
-                                workers=workers, progress=False, figures=False)
+                                workers=workers, chunk_size=chunk, progress=False,
+                                figures=False)
             tr = time.perf_counter() - w
             a, b = batched.outputs.per_patient, per_run.outputs.per_patient
             worst, other = _worst(a, b)
