@@ -27,7 +27,7 @@ import sys
 import time
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -46,6 +46,7 @@ from scenarios.engine.law_options import with_law_params
 from scenarios.engine.metrics import compute_metrics, delay_jump_metrics, estimation_metrics
 from scenarios.engine.running_metrics import RunningMetrics
 from scenarios.studies.envelope import DesignEnvelope, design_envelope, exposure_flags
+from scenarios.studies.rare_events import harm_values
 from scheduling_estimator.estimator import source_fingerprint
 
 RECORD_SCHEMA = 1
@@ -94,24 +95,29 @@ class CohortSpec:
     law_params: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if isinstance(self.n_patients, bool) or not isinstance(self.n_patients, int) \
-                or self.n_patients < 1:
-            raise CohortError(f"patients: must be a positive integer, got {self.n_patients!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise CohortError(f"seed: must be a non-negative integer, got {self.seed!r}")
-        if not self.scenarios:
-            raise CohortError("scenarios: at least one scenario is required")
-        if not self.controllers:
-            raise CohortError("controllers: at least one controller is required")
-        for c in self.controllers:
-            try:
-                resolve(c)
-            except ControllerConfigError as exc:
-                raise CohortError(f"controllers: {exc}") from None
-        if len(set(self.controllers)) != len(self.controllers):
-            raise CohortError(f"controllers: duplicate entries in {list(self.controllers)}")
-        if self.duration_s is not None and not (math.isfinite(self.duration_s) and self.duration_s > 0):
-            raise CohortError(f"duration_s: must be a positive number, got {self.duration_s!r}")
+        check_study(self.n_patients, self.seed, self.scenarios, self.controllers, self.duration_s)
+
+
+def check_study(n_patients: int, seed: int, scenarios: Sequence[str], controllers: Sequence[str],
+                duration_s: float | None) -> None:
+    """The fields a cohort and a trial share; :class:`CohortError` naming the field."""
+    if isinstance(n_patients, bool) or not isinstance(n_patients, int) or n_patients < 1:
+        raise CohortError(f"patients: must be a positive integer, got {n_patients!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise CohortError(f"seed: must be a non-negative integer, got {seed!r}")
+    if not scenarios:
+        raise CohortError("scenarios: at least one scenario is required")
+    if not controllers:
+        raise CohortError("controllers: at least one controller is required")
+    for c in controllers:
+        try:
+            resolve(c)
+        except ControllerConfigError as exc:
+            raise CohortError(f"controllers: {exc}") from None
+    if len(set(controllers)) != len(controllers):
+        raise CohortError(f"controllers: duplicate entries in {list(controllers)}")
+    if duration_s is not None and not (math.isfinite(duration_s) and duration_s > 0):
+        raise CohortError(f"duration_s: must be a positive number, got {duration_s!r}")
 
 
 def patient_scenario(scenario: Scenario | str | Path, patient_index: int, seed: int, *,
@@ -164,18 +170,14 @@ def oscillation_crossings(t_s: np.ndarray, y: np.ndarray, r: np.ndarray, band_mm
     only after the first time the response reached the new reference; 0 for a monotone response,
     one per overshoot, more when the loop oscillates.
     """
-    e = y - r
-    starts = [0, *(np.flatnonzero(np.diff(r) != 0) + 1).tolist(), len(e)]
-    count = 0
-    for a, b in zip(starts[:-1], starts[1:], strict=False):
-        state = 0
-        for v in e[a:b]:
-            s = 1 if v > band_mmhg else (-1 if v < -band_mmhg else 0)
-            if s and state and s != state:
-                count += 1
-            if s:
-                state = s
-    return count
+    e = np.asarray(y, dtype=float) - np.asarray(r, dtype=float)
+    side = np.where(e > band_mmhg, 1, np.where(e < -band_mmhg, -1, 0))
+    segment = np.zeros(e.size, dtype=np.int64)
+    segment[np.flatnonzero(np.diff(r) != 0) + 1] = 1
+    segment = np.cumsum(segment)  # the reference segment of each sample
+    outside = np.flatnonzero(side)  # samples outside the band: a crossing is a change of side
+    s, g = side[outside], segment[outside]  # between consecutive ones of the same segment
+    return int(np.count_nonzero((s[1:] != s[:-1]) & (g[1:] == g[:-1])))
 
 
 def _max_abs_rate(x: np.ndarray, t: np.ndarray) -> float:
@@ -190,8 +192,8 @@ def run_values(series: Mapping[str, np.ndarray], scenario: Scenario) -> dict[str
                         target_band_mmhg=scenario.target_band_mmhg,
                         hypotension_threshold_mmhg=scenario.hypotension_threshold_mmhg,
                         max_rate_ml_per_h=scenario.controller.limits.max_rate_ml_per_h)
-    out: dict[str, float] = {k: float(v) if isinstance(v, int | float) else math.nan
-                             for k, v in m.to_dict().items() if k != "steps"}
+    out: dict[str, float] = {f.name: float(getattr(m, f.name)) for f in fields(m)
+                             if f.name != "steps"}  # the scalar fields (NaN: not reached)
     if scenario.disturbances:
         after = t >= min(d.start_s for d in scenario.disturbances)
         window = RunningMetrics(h)  # the IAE from the first disturbance on
@@ -216,6 +218,7 @@ def run_values(series: Mapping[str, np.ndarray], scenario: Scenario) -> dict[str
         max_abs_dtau_dt_s_per_s=_max_abs_rate(tau, t),
         scheduling_clamped_samples=float(np.sum(series["scheduling_clamped"])),
     )
+    out.update(harm_values(series, scenario))  # the rare-event quantities (scenarios.studies.rare_events)
     out["scheduled_on_estimator"] = float(scenario.scheduling.source == "estimator")
     if scenario.scheduling.source == "estimator":  # the estimates' accuracy, prefixed est_
         out.update({f"est_{k}": float(v) if isinstance(v, int | float) else math.nan
