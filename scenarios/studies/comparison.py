@@ -115,10 +115,12 @@ DESIGN_2X = "@design_2x"
 
 FAMILIES: tuple[Family, ...] = (
     Family("pi-scheduled", "tau_c_factor",
-           _grid(tau_c_factor=(0.75, 1.0, 1.5, 2.0, 3.0), setpoint_weight=(0.0, 0.5, 1.0)),
+           _grid(tau_c_factor=(0.75, 1.0, 1.5, 2.0, 3.0),
+                 setpoint_weight=(0.0, 0.25, 0.5, 0.75, 1.0)),
            "tau_c = max(c theta, 10 s), c = tau_c_factor; setpoint weight b"),
     Family("smith-pi", "closed_loop_time_constant_s",
-           _grid(closed_loop_time_constant_s=(35.0, 50.0, 70.0, 85.0, 100.0, 140.0)),
+           _grid(closed_loop_time_constant_s=(35.0, 50.0, 60.0, 70.0, 75.0, 80.0, 85.0, 100.0,
+                                              140.0)),
            "lambda, the delay-free closed-loop time constant [s]"),
     Family("lpv-imc", "small_gain_margin",
            _grid(small_gain_margin=(1.0, 1.25, 1.5, 2.0, 3.0), reference_time_constant_s=(10.0, 20.0)),
