@@ -1,25 +1,26 @@
 """The batched engine against the per-run engine on the same patients: runs/s, us per patient-step.
 
     python benchmarks/trial.py [--patients 200] [--per-run-patients 6] [--scheduling estimator]
-    python benchmarks/trial.py --check [--patients 100] [--workers 2]
+                               [--controllers pi-scheduled,lpv-imc]
+    python benchmarks/trial.py --check [--patients 100] [--workers 2] [--controllers ...]
     python benchmarks/trial.py --scale 10000 [--scheduling estimator] --out DIR [--workers 2]
 
-Timing (default): in this process, one core. For each paper scenario and built-in law the
-batched loop runs ``--patients`` patients at once and the per-run engine
+Timing (default): in this process, one core. For each paper scenario and built-in law (or
+``--controllers``) the batched loop runs ``--patients`` patients at once and the per-run engine
 (:func:`scenarios.engine.closed_loop.simulate`) the first ``--per-run-patients`` of them, one
-after the other (the same patients: their rows are checked equal). Printed per engine: runs/s,
-the core time per patient-step (process CPU time / patients / steps, engine only) and the
-ratio; then a whole trial chunk in this process (batched loop, the cohort's per-patient metrics,
-band rows: what one Dask task does) in us per patient-step. ``uptime`` is printed first: the
-machine is shared, and a loaded machine inflates every figure.
+after the other (the same patients: their rows are checked equal). Printed per engine, over all
+laws and per law: runs/s, the core time per patient-step (process CPU time / patients / steps,
+engine only) and the ratio; then a whole trial chunk in this process (batched loop, the cohort's
+per-patient metrics, band rows: what one Dask task does) in us per patient-step. ``uptime`` is
+printed first: the machine is shared, and a loaded machine inflates every figure.
 
 ``--check`` (issue 22, item 2, the full sample): a trial of ``--patients`` patients x the three
-paper scenarios x every built-in law on both engines (Dask, ``--workers``), on the oracle and on
-the estimator; prints the largest relative difference of every per-patient metric between the
-engines and whether the bands and the sampled series are equal; exit status 0 when every metric
-agrees to 1e-9 relative.
+paper scenarios x every built-in law (or ``--controllers``) on both engines (Dask,
+``--workers``), on the oracle and on the estimator; prints the largest relative difference of
+every per-patient metric between the engines and whether the bands and the sampled series are
+equal; exit status 0 when every metric agrees to 1e-9 relative.
 
-``--scale N``: ``map-testbed trial --patients N`` (3 paper scenarios x 5 laws, Dask,
+``--scale N``: ``map-testbed trial --patients N`` (3 paper scenarios x every built-in law, Dask,
 ``--workers``) as a subprocess under ``/usr/bin/time -v``; prints its wall time, the peak RSS
 of the whole process tree (driver, scheduler, nannies, workers; sampled every 0.5 s) and the
 largest single process's (``/usr/bin/time``'s "Maximum resident set size").
@@ -70,51 +71,55 @@ def _uptime() -> str:
         return "uptime: not available"
 
 
-def timing(n: int, m: int, scheduling: str, duration_s: float | None) -> None:
+def timing(n: int, m: int, scheduling: str, duration_s: float | None,
+           laws: tuple[str, ...]) -> None:
     print(_uptime())
-    batch_cpu = batch_steps = per_cpu = per_steps = 0.0
-    batch_runs = per_runs = 0
+    cpu = {law: np.zeros(2) for law in laws}  # process CPU time [s]: batched, per-run
     for name in DEFAULT_SCENARIOS:
         base = load_scenario(name).with_overrides(scheduling={"source": scheduling},
                                                   **({"duration_s": duration_s} if duration_s
                                                      else {}))
         steps = base.n_steps
         warm = base.with_overrides(duration_s=2.0 * base.control_period_s)
-        for law in LAWS:  # load the compiled kernels before timing
+        for law in laws:  # load the compiled kernels before timing
             simulate_batch(warm, pk.cohort_draws(warm, SEED, range(2)), law)
-        for law in LAWS:
+        for law in laws:
             t = time.process_time()
             batch = simulate_batch(base, pk.cohort_draws(base, SEED, range(n)), law)
-            batch_cpu += time.process_time() - t
-            batch_steps += n * steps
-            batch_runs += n
+            cpu[law][0] += time.process_time() - t
             t = time.process_time()
             rows = [simulate(patient_scenario(base, i, SEED), law).records for i in range(m)]
-            per_cpu += time.process_time() - t
-            per_steps += m * steps
-            per_runs += m
+            cpu[law][1] += time.process_time() - t
             for i, records in enumerate(rows):  # the same patients, the same rows
                 want = np.array([r.map_true_mmhg for r in records])
                 if not np.array_equal(want, batch.column("map_true_mmhg")[i]):
                     raise SystemExit(f"{name}/{law} patient {i}: rows differ")
-    b_us, p_us = batch_cpu / batch_steps * 1e6, per_cpu / per_steps * 1e6
-    print(f"scheduling on the {scheduling}; {len(DEFAULT_SCENARIOS)} scenarios x {len(LAWS)} laws, "
+    runs = len(DEFAULT_SCENARIOS) * len(laws)  # run sets per engine
+    batch_cpu, per_cpu = sum(cpu.values())
+    b_us, p_us = batch_cpu / (runs * n * steps) * 1e6, per_cpu / (runs * m * steps) * 1e6
+    print(f"scheduling on the {scheduling}; {len(DEFAULT_SCENARIOS)} scenarios x {len(laws)} laws, "
           f"{steps} steps per run; core time of the engine alone (process CPU time)")
-    print(f"  batched : {n:5d} patients per run set, {batch_runs / batch_cpu:8.1f} runs/s, "
+    print(f"  batched : {n:5d} patients per run set, {runs * n / batch_cpu:8.1f} runs/s, "
           f"{b_us:7.3f} us per patient-step")
-    print(f"  per-run : {m:5d} patients per run set, {per_runs / per_cpu:8.2f} runs/s, "
+    print(f"  per-run : {m:5d} patients per run set, {runs * m / per_cpu:8.2f} runs/s, "
           f"{p_us:7.2f} us per patient-step")
     print(f"  ratio   : the batched engine is {p_us / b_us:.0f}x faster per patient-step "
           f"(rows of the {m} common patients equal)")
-    spec = TrialSpec(n_patients=n, scheduling=scheduling, duration_s=duration_s, seed=SEED)
+    for law, (cb, cp) in cpu.items():
+        b_law = cb / (len(DEFAULT_SCENARIOS) * n * steps) * 1e6
+        p_law = cp / (len(DEFAULT_SCENARIOS) * m * steps) * 1e6
+        print(f"  {law:14s}: batched {b_law:7.3f}, per-run {p_law:7.2f} us per patient-step "
+              f"({p_law / b_law:.0f}x)")
+    spec = TrialSpec(n_patients=n, scheduling=scheduling, duration_s=duration_s, seed=SEED,
+                     controllers=laws)
     scenarios = trial_scenarios(spec)
     grids = trial_grids(spec)
     task = plan_chunks(spec, scenarios, grids, n)[0]
     t, w = time.process_time(), time.perf_counter()
     result = run_chunk(task, grids)
-    cpu, wall = time.process_time() - t, time.perf_counter() - w
-    print(f"  one trial chunk ({n} patients x {len(scenarios)} scenarios x {len(LAWS)} laws, with "
-          f"metrics and band rows): {cpu / result.patient_steps * 1e6:.3f} us core time per "
+    chunk_cpu, wall = time.process_time() - t, time.perf_counter() - w
+    print(f"  one trial chunk ({n} patients x {len(scenarios)} scenarios x {len(laws)} laws, with "
+          f"metrics and band rows): {chunk_cpu / result.patient_steps * 1e6:.3f} us core time per "
           f"patient-step, {wall:.1f} s wall")
     print(_uptime())
 
@@ -137,12 +142,13 @@ def _worst(a: pd.DataFrame, b: pd.DataFrame) -> tuple[dict[str, float], list[str
     return worst, other
 
 
-def check(n: int, workers: int) -> int:
+def check(n: int, workers: int, laws: tuple[str, ...]) -> int:
     print(_uptime())
     chunk = max(1, n // (4 * workers))  # enough tasks to keep every worker busy
     passed = True
     for source in ("oracle", "estimator"):
-        spec = dict(n_patients=n, scheduling=source, series_patients=(0, n - 1), seed=SEED)
+        spec = dict(n_patients=n, scheduling=source, series_patients=(0, n - 1), seed=SEED,
+                    controllers=laws)
         with tempfile.TemporaryDirectory(prefix="trial_check_") as tmp:
             w = time.perf_counter()
             batched = run_trial(TrialSpec(**spec), Path(tmp) / "b", workers=workers,
@@ -161,7 +167,7 @@ def check(n: int, workers: int) -> int:
                          for p in sorted((Path(tmp) / "b" / "series").rglob("*.parquet")))
         ok = bool(max(worst.values()) <= 1e-9 and not other and bands and series)
         passed &= ok
-        print(f"{source}: {n} patients x {len(DEFAULT_SCENARIOS)} scenarios x {len(LAWS)} laws = "
+        print(f"{source}: {n} patients x {len(DEFAULT_SCENARIOS)} scenarios x {len(laws)} laws = "
               f"{len(a)} runs per engine (batched {tb:.0f} s, per-run {tr:.0f} s wall on "
               f"{workers} workers); incomplete: {int((~a['complete']).sum())}")
         nonzero = {k: v for k, v in worst.items() if v > 0}
@@ -201,12 +207,14 @@ def scale(n: int, scheduling: str, out: str, workers: int) -> int:
                if "Elapsed (wall clock)" in line]
     cpu = sum(float(line.split(":")[1]) for line in stderr.splitlines()
               if line.strip().startswith(("User time (seconds)", "System time (seconds)")))
-    steps = n * 15 * 3600
+    runs = len(DEFAULT_SCENARIOS) * len(LAWS)  # the trial's default: every built-in law
+    steps = n * runs * 3600
     print(f"trial of {n} patients on the {scheduling}, {workers} workers: exit {proc.returncode}, "
           f"{wall:.0f} s wall ({elapsed[0] if elapsed else '?'}), peak RSS of the process tree "
           f"{peak / 2**30:.2f} GiB, largest process {int(max_rss[0]) / 2**20 if max_rss else 0:.2f}"
           f" GiB (/usr/bin/time -v); core time {cpu:.0f} s (user + system, every process), "
-          f"{cpu / steps * 1e6:.2f} us per patient-step over {steps:,} (3 x 5 runs of 3600 s)")
+          f"{cpu / steps * 1e6:.2f} us per patient-step over {steps:,} ({len(DEFAULT_SCENARIOS)} x "
+          f"{len(LAWS)} runs of 3600 s)")
     if proc.returncode:
         print(stderr[-3000:], file=sys.stderr)
     print(_uptime())
@@ -225,15 +233,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--check", action="store_true",
                         help="the equivalence check on the full sample (both sources)")
     parser.add_argument("--workers", type=int, default=2, help="Dask workers (check, scale)")
+    parser.add_argument("--controllers", default=",".join(LAWS),
+                        help="comma-separated laws (timing, check; default every built-in law)")
     parser.add_argument("--scale", type=int, metavar="N", help="time a trial of N patients")
     parser.add_argument("--out", default="results/trial_scale", help="trial folder of --scale")
     args = parser.parse_args(argv)
+    laws = tuple(c.strip() for c in args.controllers.split(",") if c.strip())
     if args.scale:
         return scale(args.scale, args.scheduling, args.out, args.workers)
     if args.check:
-        return check(args.patients or 100, args.workers)
+        return check(args.patients or 100, args.workers, laws)
     n = args.patients or 200
-    timing(n, min(args.per_run_patients, n), args.scheduling, args.duration_s)
+    timing(n, min(args.per_run_patients, n), args.scheduling, args.duration_s, laws)
     return 0
 
 

@@ -43,7 +43,9 @@ BUILTIN_BATCHED = {
     "pi": "scenarios.engine.batch.laws.pi:PIBatch",
     "manual": "scenarios.engine.batch.laws.manual:ManualBatch",
     "smith-pi": "scenarios.engine.batch.laws.smith_pi:SmithPIBatch",
+    "pi-scheduled": "scenarios.engine.batch.laws.pi_scheduled:ScheduledPIBatch",
     "lpv-2dof": "scenarios.engine.batch.laws.lpv_2dof:LPV2DOFBatch",
+    "lpv-imc": "scenarios.engine.batch.laws.lpv_imc:LPVIMCBatch",
 }
 
 # rows of the input array

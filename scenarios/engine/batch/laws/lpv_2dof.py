@@ -39,40 +39,19 @@ from scenarios.engine.batch.limits import (
     apply_limits,
     conditional_integration,
     limits_array,
-    py_max,
     py_min,
     saturation,
 )
+from scenarios.engine.batch.model_inverse import governed_inverse, schedule
 from scenarios.engine.batch.patient_kernel import bisect_right
 
 # state (st)
 S_XE, S_BAND, S_RM, S_RF, S_FF, S_YM, S_START, S_COUNT = range(8)
-# constants (prm)
+# constants (prm): the scheduling box first (model_inverse.schedule)
 (P_KLO, P_KHI, P_TLO, P_THI, P_TAULO, P_TAUHI, P_HYST, P_TM, P_HEADROOM, P_CREF, P_FF, P_ORDER,
  P_CSD, P_BASELINE) = range(14)
 #: the law prunes its stored samples beyond this many (LPV2DOF._delayed_model)
 KEEP_MAX = 4096
-
-
-@njit
-def _clamp(value: float, lo: float, hi: float, fallback: float) -> tuple[float, bool]:
-    """:func:`lpv_controller_node.two_dof.clamp_scheduling`."""
-    if not math.isfinite(value):
-        return fallback, True
-    if value < lo:
-        return lo, True
-    if value > hi:
-        return hi, True
-    return value, False
-
-
-@njit
-def _schedule(prm: np.ndarray, K: float, T: float, tau: float
-              ) -> tuple[float, float, float, bool]:
-    K, cK = _clamp(K, prm[P_KLO], prm[P_KHI], prm[P_KLO])
-    T, cT = _clamp(T, prm[P_TLO], prm[P_THI], prm[P_TLO])
-    tau, ct = _clamp(tau, prm[P_TAULO], prm[P_TAUHI], prm[P_TAUHI])
-    return K, T, tau, cK or cT or ct
 
 
 @njit
@@ -90,7 +69,6 @@ def _band_of(band: int, tau: float, lo: np.ndarray, hyst: float) -> int:
 def _feedforward(st: np.ndarray, prm: np.ndarray, u_max: float, slew: float, r: float, K: float,
                  T: float, h: float, previous_ff: float) -> tuple[float, float]:
     """``LPV2DOF._feedforward``: (v_ff, next r_m); updates the order-2 model's first lag."""
-    a = math.exp(-h / T)
     rm = st[S_RM]
     Tm = prm[P_TM]
     if prm[P_ORDER] == 2.0:
@@ -99,20 +77,7 @@ def _feedforward(st: np.ndarray, prm: np.ndarray, u_max: float, slew: float, r: 
         desired = rm + c2 * (st[S_RF] - rm)
     else:
         desired = rm + (1.0 - math.exp(-h / Tm)) * (r - rm)
-    v_des = (desired - a * rm) / (K * (1.0 - a))
-    v_lo, v_hi = 0.0, prm[P_HEADROOM] * u_max
-    if not math.isnan(slew):
-        v_lo = py_max(v_lo, previous_ff - slew * h)
-        v_hi = py_min(v_hi, previous_ff + slew * h)
-        v_ss, e = r / K, abs(r - rm)
-        qa, qb = K / (2.0 * slew * T), e / (slew * T)
-        d_max = (-qb + math.sqrt(qb * qb + 4.0 * qa * e)) / (2.0 * qa)
-        if r >= rm:
-            v_hi = py_max(py_min(v_hi, v_ss + d_max), v_lo)
-        else:
-            v_lo = py_min(py_max(v_lo, v_ss - d_max), v_hi)
-    v_ff = py_min(py_max(v_des, v_lo), v_hi)
-    return v_ff, a * rm + K * (1.0 - a) * v_ff
+    return governed_inverse(desired, rm, r, K, T, h, previous_ff, prm[P_HEADROOM] * u_max, slew)
 
 
 @njit
@@ -164,7 +129,7 @@ def _entries(fp: str) -> tuple[Any, ...]:
             if not active[i]:
                 continue
             s = st[i]
-            K, T, tau, clamped = _schedule(prm, inp[IN_K, i], inp[IN_T_LAG, i], inp[IN_TAU, i])
+            K, T, tau, clamped = schedule(prm, inp[IN_K, i], inp[IN_T_LAG, i], inp[IN_TAU, i])
             y = inp[IN_MAP, i] - prm[P_BASELINE]
             r = inp[IN_REF, i] - prm[P_BASELINE]
             if not math.isfinite(s[S_RM]):
@@ -202,7 +167,7 @@ def _entries(fp: str) -> tuple[Any, ...]:
         for i in range(st.shape[0]):
             if not mask[i]:
                 continue
-            K, T, _, _ = _schedule(prm, inp[IN_K, i], inp[IN_T_LAG, i], inp[IN_TAU, i])
+            K, T, _, _ = schedule(prm, inp[IN_K, i], inp[IN_T_LAG, i], inp[IN_TAU, i])
             y = inp[IN_MAP, i] - prm[P_BASELINE]
             st[i, S_RM] = st[i, S_RF] = y
             g = kn_e[int(st[i, S_BAND])]

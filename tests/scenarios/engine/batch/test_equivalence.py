@@ -91,6 +91,17 @@ def test_a_slew_limit_and_no_anti_windup_are_mirrored() -> None:
     assert [d for law in LAWS for d in _differences(base, law, [0, 1])] == []
 
 
+def test_out_of_box_scheduling_is_clamped_as_the_laws_clamp_it() -> None:
+    """An oracle error that puts K, T and tau outside every law's box: the clamp, its flag and
+    the nominal fallbacks of the kernels are the laws' own."""
+    base = load_scenario("paper_tracking").with_overrides(
+        duration_s=240.0, oracle_error={"K_scale": 4.0, "T_scale": 0.3, "tau_bias_s": 60.0})
+    for law in ("lpv-2dof", "lpv-imc"):  # the reference runs must clamp
+        assert all(r.scheduling_clamped for r in simulate(patient_scenario(base, 0, SEED),
+                                                          law).records)
+    assert [d for law in LAWS for d in _differences(base, law, [0, 1])] == []
+
+
 def test_a_delay_jump_is_mirrored() -> None:
     base = load_scenario("delay_jump").with_overrides(duration_s=600.0)
     data = base.model_dump()
