@@ -199,9 +199,10 @@ def cmd_compare(args: argparse.Namespace) -> int:
                f"--report-patients {args.report_patients} --training-seed {args.training_seed} "
                f"--reporting-seeds {','.join(map(str, seeds))}"
                + (" --quick" if args.quick else "")
-               + (f" --duration-s {args.duration_s:g}" if args.duration_s else ""))
+               + (f" --duration-s {args.duration_s:g}" if args.duration_s else "")
+               + (f" --engine {args.engine}" if args.engine != "batched" else ""))
     result = run_study(spec, args.cohort_dir, workers=args.workers, scheduler=args.scheduler,
-                       progress=not args.quiet)
+                       progress=not args.quiet, engine=args.engine)
     page = write_report(result, args.out, command)
     held = sum(w["holds"] for w in result.verdicts)
     print(f"compare: selected {', '.join(f'{k} {v}' for k, v in result.selected.items())}; "
@@ -366,6 +367,9 @@ def add_subcommands(subparsers: argparse._SubParsersAction) -> None:  # type: ig
     c.add_argument("--workers", type=_positive_int, default=2, help="Dask workers (default: 2)")
     c.add_argument("--scheduler", metavar="ADDRESS", help="use an existing Dask scheduler instead")
     c.add_argument("--duration-s", type=_positive_float, help="shorten every run [s] (tests only)")
+    c.add_argument("--engine", choices=("batched", "per-run"), default="batched",
+                   help="batched (default; every metric bit-identical to the per-run engine's) "
+                        "or per-run (the reference, about 60x slower)")
     c.add_argument("--quick", action="store_true",
                    help="two settings per family and no 2x lpv-2dof synthesis (tests only)")
     c.add_argument("--quiet", action="store_true", help="no progress bar")

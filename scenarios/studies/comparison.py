@@ -25,9 +25,11 @@ information and tuned to the same robustness requirement (STYLE.md 21). So:
    under-estimated 2x, K mis-scaled by 0.7 and 1.4 (``oracle_error.K_scale``), scheduling on the
    estimator. Paired win fractions with Wilson intervals.
 
-Every run goes through :func:`scenarios.studies.cohort.run_cohort` (Dask, resumable: an
-interrupted study continues where it stopped); every number of the report comes from the
-per-patient tables.
+Every setting is a trial of its own (:func:`scenarios.studies.trial.run_trial`: Dask, resumable,
+an interrupted study continues where it stopped) on the batched engine, whose every metric is
+bit-identical to the per-run engine's (``benchmarks/trial.py --check``; ``engine="per-run"``
+runs the reference engine instead); a setting with an incomplete run does not meet R. Every
+number of the report comes from the per-patient tables.
 """
 
 from __future__ import annotations
@@ -46,8 +48,8 @@ import yaml
 
 from map_interfaces.errors import CohortError
 from map_interfaces.scenario import load_scenario
-from scenarios.studies.cohort import CohortSpec, run_cohort
 from scenarios.studies.cohort_summary import wilson_interval
+from scenarios.studies.trial import TrialSpec, run_trial
 
 TRAINING_SEED = 5000
 REPORTING_SEEDS = (5101, 5102)
@@ -189,6 +191,7 @@ class StudyContext:
     workers: int = 1
     scheduler: str | None = None
     progress: bool = True
+    engine: str = "batched"
     design_2x: str | None = None
     variants: dict[str, str] = field(default_factory=dict)
     log: Callable[[str], None] = print
@@ -204,18 +207,24 @@ class StudyContext:
 
     def table(self, law: str, params: Mapping[str, Any], seed: int, n: int,
               variants: Sequence[str]) -> pd.DataFrame:
-        """Per-patient table of one setting on ``variants`` (a resumable cohort of its own)."""
+        """Per-patient table of one setting on ``variants`` (a resumable trial of its own)."""
         folder = self.out / "runs" / f"seed{seed}" / setting_label(law, params)
-        run = run_cohort(CohortSpec(scenarios=tuple(self.variants[v] for v in variants),
-                                    n_patients=n, controllers=(law,), seed=seed,
-                                    law_params={law: self.params(params)}),
-                         folder, workers=self.workers, scheduler=self.scheduler,
-                         in_process=self.scheduler is None and self.workers == 1,
-                         progress=self.progress)
-        if run.table is None:
-            raise CohortError(f"{folder}: {len(run.missing)} runs missing ({run.errors[:1]}); "
+        run = run_trial(TrialSpec(n_patients=n, scenarios=tuple(self.variants[v] for v in variants),
+                                  controllers=(law,), seed=seed,
+                                  law_params={law: self.params(params)}, series_patients=(),
+                                  engine=self.engine),
+                        folder, workers=self.workers, scheduler=self.scheduler,
+                        in_process=self.scheduler is None and self.workers == 1,
+                        progress=self.progress, figures=False, say=self.log)
+        if run.outputs is None:
+            raise CohortError(f"{folder}: {len(run.missing)} chunks missing ({run.errors[:1]}); "
                               "re-run to resume")
-        df = run.table.copy()
+        df = run.outputs.per_patient.copy()
+        failed = df[~df["complete"].astype(bool)]
+        if len(failed):  # kept: such a setting does not meet R (meets, "complete")
+            self.log(f"{folder.name}: {len(failed)} runs incomplete, first "
+                     f"{failed.iloc[0]['scenario']} patient {failed.iloc[0]['patient']}: "
+                     f"{failed.iloc[0]['error']}")
         df["variant"] = df["scenario"].str.split("--").str[-1]
         return df
 
@@ -232,6 +241,7 @@ def quantiles(df: pd.DataFrame) -> dict[str, float]:
         out[f"{v}_hypotension_total_s"] = float(g["time_below_hypotension_s"].sum())
         out[f"{v}_drug_total_ml"] = float(g["total_drug_ml"].sum())
         out[f"{v}_unreachable_patients"] = float((g["unreachable_steps"] > 0).sum())
+        out[f"{v}_incomplete_runs"] = float((~g["complete"].astype(bool)).sum())
     return out
 
 
@@ -239,6 +249,7 @@ def meets(q: Mapping[str, float], pi: Mapping[str, float], req: Requirement,
           variants: Sequence[str] = TRAINING_VARIANTS) -> dict[str, bool]:
     """Each clause of R for a setting's :func:`quantiles` ``q``, the fixed PI's ``pi``."""
     return {
+        "complete": all(q[f"{v}_incomplete_runs"] == 0 for v in variants),
         "overshoot": q["underestimate_overshoot_p90"] <= req.overshoot_p90_pct,
         "oscillation": all(q[f"{v}_tail_crossings_max"] <= req.tail_crossings_max
                            for v in variants),
@@ -308,7 +319,7 @@ def select(training: pd.DataFrame) -> dict[str, dict[str, Any]]:
 
 
 def run_study(spec: ComparisonSpec, out: str | Path, *, workers: int = 1,
-              scheduler: str | None = None, progress: bool = True,
+              scheduler: str | None = None, progress: bool = True, engine: str = "batched",
               log: Callable[[str], None] = print) -> StudyResult:
     """Steps 1-4 of the module docstring into ``out`` (resumable). Without ``scheduler`` one
     local Dask cluster of ``workers`` processes serves every cohort of the study."""
@@ -318,8 +329,8 @@ def run_study(spec: ComparisonSpec, out: str | Path, *, workers: int = 1,
         with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                           dashboard_address=":0", scheduler_kwargs={"dashboard": False}) as cluster:
             return run_study(spec, out, workers=workers, scheduler=cluster.scheduler_address,
-                             progress=progress, log=log)
-    ctx = StudyContext(Path(out), spec, workers, scheduler, progress, log=log)
+                             progress=progress, engine=engine, log=log)
+    ctx = StudyContext(Path(out), spec, workers, scheduler, progress, engine, log=log)
     ctx.variants = write_variants(ctx.out / "scenarios", spec.duration_s)
     if any(p.get("design_path") == DESIGN_2X for f in spec.families for p in f.settings):
         ctx.design_2x = str(two_dof_design_2x(ctx.out / "designs", log))

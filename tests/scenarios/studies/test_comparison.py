@@ -25,14 +25,15 @@ from scenarios.studies.comparison import (
 
 
 def _table(iae: dict[str, list[float]], overshoot: list[float], tail: int = 0,
-           below: float = 0.0, drug: float = 10.0) -> pd.DataFrame:
+           below: float = 0.0, drug: float = 10.0, incomplete: int = 0) -> pd.DataFrame:
     rows = []
     for v in TRAINING_VARIANTS:
         for i, value in enumerate(iae.get(v, iae["tracking"])):
             rows.append({"variant": v, "patient": i, "iae_mmhg_s": value,
                          "max_overshoot_pct": overshoot[i] if v == "underestimate" else 0.0,
                          "tail_oscillation_crossings": tail, "time_below_hypotension_s": below,
-                         "total_drug_ml": drug, "unreachable_steps": 0})
+                         "total_drug_ml": drug, "unreachable_steps": 0,
+                         "complete": not (v == "disturbance" and i < incomplete)})
     return pd.DataFrame(rows)
 
 
@@ -58,6 +59,9 @@ def test_each_clause_of_R_and_the_selection() -> None:
     assert not meets(oscillates, pi, req)["oscillation"]
     assert not meets(hypotensive, pi, req)["hypotension"]
     assert not meets(thirsty, pi, req)["drug"]
+    lost = quantiles(_table({"tracking": [60.0] * 5}, [1.0] * 5, incomplete=1))
+    assert not meets(lost, pi, req)["complete"]
+    assert all(v for k, v in meets(lost, pi, req).items() if k != "complete")
     training = pd.DataFrame([
         {"law": "x", "params": json.dumps({"k": 1}), "meets_R": False, "J": 0.5},
         {"law": "x", "params": json.dumps({"k": 2}), "meets_R": True, "J": 1.2},
