@@ -13,7 +13,9 @@ Every mode transition is published with its reason on ``controller/mode``, every
 the next step). A controller started in the middle of a run (after a crash) re-synchronises from
 the pump's last reported rate (``pump/status``), raising ``controller_resync``. The law is chosen
 by the ``control_law`` parameter; the rest of the configuration comes from the scenario file plus
-the overrides in ``map_interfaces.params.CONTROLLER_PARAMS``.
+the overrides in ``map_interfaces.params.CONTROLLER_PARAMS``. Every message is decoded at the
+door (:meth:`~map_interfaces.lockstep_peer.LockstepPeer.listen`); the commander token is
+announced only once the node is ready (a refused second controller never announces one).
 """
 
 from __future__ import annotations
@@ -23,8 +25,8 @@ import secrets
 import sys
 from typing import Any
 
-from diagnostic_msgs.msg import DiagnosticArray, KeyValue
-from sensor_msgs.msg import FluidPressure, JointState
+from diagnostic_msgs.msg import DiagnosticArray
+from sensor_msgs.msg import JointState
 
 from lpv_controller_node.law import ControlInput
 from lpv_controller_node.operator import apply_operator_requests, new_events, rejoin
@@ -43,6 +45,7 @@ from map_interfaces.messages import (
     InfusionCommand,
     ModeEvent,
     OperatorRequest,
+    PumpStatus,
 )
 from map_interfaces.node_runtime import missing_publishers, missing_writers, run_node
 from map_interfaces.params import CONTROLLER_PARAMS, declare
@@ -61,7 +64,7 @@ class ControllerNode(LockstepPeer):
         self.n_done = 0
         self.estimated = self.scenario.scheduling.source == "estimator"
         self.sched_topic = n.ESTIMATE_TOPIC if self.estimated else n.SCHEDULING_TOPIC
-        self.pumps: dict[int, DiagnosticArray] = {}
+        self.pumps: dict[int, PumpStatus] = {}
         # joined mid-run: re-synchronise until the pump reports one of our commands applied (a
         # first answer that arrives after the step's command timeout is dropped as stale)
         self.resyncing = False
@@ -73,18 +76,13 @@ class ControllerNode(LockstepPeer):
         self.pub_rate = pub(JointState, n.INFUSION_TOPIC, w.COMMAND_QOS)
         self.pub_status = pub(DiagnosticArray, n.CONTROLLER_STATUS_TOPIC, w.STEP_QOS)
         self.pub_mode = pub(DiagnosticArray, n.CONTROLLER_MODE_TOPIC, w.EVENT_QOS)
-        self.pub_alarm = pub(DiagnosticArray, n.ALARMS_TOPIC, w.EVENT_QOS)
-        sub = self.create_subscription
-        self.sub_map = sub(FluidPressure, n.MAP_TOPIC,
-                           lambda m: self._keep("map", w.delivery_ns(m), m), w.RECORDER_QOS)
-        self.sub_sched = sub(JointState, self.sched_topic,
-                             lambda m: self._keep("scheduling", w.header_ns(m), m), w.RECORDER_QOS)
-        self.sub_step = sub(JointState, n.STEP_TOPIC,
-                            lambda m: self._keep("step", w.header_ns(m), m), w.RECORDER_QOS)
-        self.sub_pump = sub(DiagnosticArray, n.PUMP_STATUS_TOPIC, self._on_pump, w.RECORDER_QOS)
-        self.sub_operator = sub(KeyValue, n.OPERATOR_TOPIC,
-                                lambda m: self.operator.append(w.decode_operator(m)),
-                                w.COMMAND_QOS)
+        listen, q = self.listen, w.RECORDER_QOS
+        self.sub_map = listen(n.MAP_TOPIC, lambda ns, v: self._keep("map", ns, v), q)
+        self.sub_sched = listen(self.sched_topic, lambda ns, v: self._keep("scheduling", ns, v), q)
+        self.sub_step = listen(n.STEP_TOPIC, lambda ns, v: self._keep("step", ns, v), q)
+        self.sub_pump = listen(n.PUMP_STATUS_TOPIC, self._on_pump, q)
+        self.sub_operator = listen(n.OPERATOR_TOPIC, lambda _, v: self.operator.append(v),
+                                   w.COMMAND_QOS)
         self.lifeline = self.sub_step
         self._publish_info(w.LEVEL_WARN, STATE_WAITING_FOR_PEERS)
         supervised = isinstance(self.controller, SupervisedController)
@@ -116,16 +114,16 @@ class ControllerNode(LockstepPeer):
     def _info(self, level: int, state: str) -> DiagnosticArray:
         sc = self.scenario
         return w.encode_controller_info(level, ControllerInfo(
-            state, self.kind, sc.name, sc.control_period_s, self.n_done, self.token,
-            sc.model_dump_json()))
+            state, self.kind, sc.name, sc.control_period_s, self.n_done,
+            self.token if self._ready else "", sc.model_dump_json()))
 
     def _publish_mode(self, ns: int, event: ModeEvent) -> None:
         self.pub_mode.publish(w.encode_mode(ns, event))
 
     # --- lockstep -----------------------------------------------------------------------
-    def _on_pump(self, msg: DiagnosticArray) -> None:
+    def _on_pump(self, ns: int, pump: PumpStatus) -> None:
         if self.n_done == 0 or self.resyncing:  # only to re-synchronise a (re)started controller
-            self.pumps = {w.header_ns(msg): msg}
+            self.pumps = {ns: pump}
             self._progress()
 
     def _complete(self, ns: int) -> bool:
@@ -155,11 +153,10 @@ class ControllerNode(LockstepPeer):
 
     def _answer(self, ns: int) -> None:
         assert self.k is not None
-        sample = w.decode_map(self.buffer.pop("map", ns))
+        sample = self.buffer.pop("map", ns)
         sched = self.buffer.pop("scheduling", ns)
-        rho_hat = (w.decode_estimate(sched).scheduling if self.estimated
-                   else w.decode_scheduling(sched))
-        reference = w.decode_step(self.buffer.pop("step", ns)).reference_mmhg
+        rho_hat = sched.scheduling if self.estimated else sched
+        reference = self.buffer.pop("step", ns).reference_mmhg
         t_s = self.k * self.h_s  # same as the in-process loop
         stamp_s = stamp_to_s(sample.stamp_ns, self.h_s, self.h_ns)
         extra = ""
@@ -179,12 +176,13 @@ class ControllerNode(LockstepPeer):
                                                                     self.token)))
         self.pub_status.publish(w.encode_controller_status(ns, ControllerStatus(
             out.mode.value, out.rate_ml_per_h, out.u_a_ml_per_h, out.x_e_mmhg_s, out.saturated,
-            out.scheduling_clamped, out.measurement_valid, alarms, self.kind)))
+            out.scheduling_clamped, out.measurement_valid, alarms, self.kind,
+            w.counts_text(self.guard.counts))))
 
     def _resync(self, ns: int, t_s: float, inp: ControlInput) -> str:
         """Started mid-run: seed the law so its first command is the pump's current rate; again
         at the next step if the pump did not apply that command (it came after the timeout)."""
-        pump = w.decode_pump_status(self.pumps[ns - self.h_ns])
+        pump = self.pumps[ns - self.h_ns]
         again = self.resyncing
         self.resyncing = False
         if again and math.isfinite(pump.commanded_ml_per_h):  # the pump applied our command

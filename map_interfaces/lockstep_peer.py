@@ -5,28 +5,38 @@ declares the scenario and its read-only parameters, runs on the runner's ``/cloc
 (``use_sim_time`` forced), keeps what arrives in a
 :class:`~map_interfaces.stamp_buffer.StampBuffer` by stamp and moves on (``_progress``) whenever
 a stream gets an item. It says ``waiting for peers`` on its latched ``*/info``, then ``ready``
-once :meth:`~LockstepPeer.missing_peers` is empty, and it is done when ``runner/info`` reports
-the run finished or the runner leaves the graph. :func:`map_interfaces.node_runtime.run_node`
-drives it through ``poll`` (the :class:`~map_interfaces.node_runtime.LockstepNode` protocol).
+once :meth:`~LockstepPeer.missing_peers` is empty and its graph guard finds no second bed and
+no foreign publisher (else it refuses to start with one line), and it is done when
+``runner/info`` reports the run finished or the runner leaves the graph; a second bed or a
+foreign publisher that appears during the run stops it (:mod:`map_interfaces.graph_guard`).
+Every subscription made with :meth:`~LockstepPeer.listen` decodes at the door
+(:func:`map_interfaces.wire.receive`): a malformed message is dropped, counted and alarmed.
+:func:`map_interfaces.node_runtime.run_node` drives the peer through ``poll`` (the
+:class:`~map_interfaces.node_runtime.LockstepNode` protocol).
 """
 
 from __future__ import annotations
 
+import sys
+import time
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from map_interfaces import names as n
 from map_interfaces import wire as w
-from map_interfaces.messages import STATE_READY
-from map_interfaces.node_runtime import runner_left
+from map_interfaces.graph_guard import GraphGuard, guard_clock
+from map_interfaces.messages import STATE_READY, AlarmEvent, RunnerInfo
+from map_interfaces.node_runtime import runner_left, writer_matched
 from map_interfaces.params import ScenarioParam, declare, declare_scenario, reject_changes
 from map_interfaces.stamp_buffer import StampBuffer
 from map_interfaces.stamps import period_ns
+from map_interfaces.values import ALARM_PRIORITY, BedAlarmKind
 
 
 class LockstepPeer(Node, ABC):
@@ -57,9 +67,15 @@ class LockstepPeer(Node, ABC):
         self.finished: str | None = None
         self.error: str | None = None
         self._ready = False
+        #: The last pump decision had no controller command (a new controller is its restart).
+        self.controller_silent = False
+        self.guard = GraphGuard(self, self._alarm, restarting=lambda: self.controller_silent,
+                                max_rate_ml_per_h=self.scenario.pump.max_rate_ml_per_h)
+        guard_clock(self, self.guard)
+        self.info_topic = info_topic
         self.pub_info = self.create_publisher(DiagnosticArray, info_topic, w.INFO_QOS)
-        self.sub_runner = self.create_subscription(DiagnosticArray, n.RUNNER_INFO_TOPIC,
-                                                   self._on_runner_info, w.INFO_QOS)
+        self.pub_alarm = self.create_publisher(DiagnosticArray, n.ALARMS_TOPIC, w.EVENT_QOS)
+        self.sub_runner = self.listen(n.RUNNER_INFO_TOPIC, self._on_runner_info, w.INFO_QOS)
         #: A subscription to a topic only the runner writes: no writer left (after readiness)
         #: means the runner is gone. ``scenario/step`` in the peers that read it.
         self.lifeline: Any = self.sub_runner
@@ -82,16 +98,32 @@ class LockstepPeer(Node, ABC):
     def _publish_info(self, level: int, state: str) -> None:
         self.pub_info.publish(self._info(level, state))
 
+    def listen(self, topic: str, on_value: Callable[[int, Any], None], qos: Any) -> Any:
+        """Subscribe to ``topic``: ``on_value(key_ns, decoded value)`` for each well-formed
+        message (:meth:`GraphGuard.door <map_interfaces.graph_guard.GraphGuard.door>`)."""
+        return self.create_subscription(w.TOPICS[topic][0], topic,
+                                        self.guard.door(topic, on_value), qos)
+
     def poll(self) -> None:
-        """Called by the spin loop: announce readiness once every peer is matched (and take the
-        steps buffered meanwhile); leave with the runner."""
+        """Called by the spin loop: announce readiness once every peer is matched and the graph
+        is clear (and take the steps buffered meanwhile); stop on a second bed or a foreign
+        publisher; leave with the runner."""
         if self._ready:
             self.finished = self.finished or runner_left(self.lifeline)
-        elif not self.missing_peers():
-            self._ready = True
-            self._publish_info(w.LEVEL_OK, STATE_READY)
-            self.get_logger().info(f"ready{self.ready_note}: all peers matched")
-            self._progress()
+            if self.error is None and (problem := self.guard.poll()):
+                self._fail(problem)
+        elif (problem := self.guard.readiness()) is not None or not self.missing_peers():
+            if problem:  # refused: one line, and the runner hears it on the latched info
+                print(f"{self.get_name()}: error: refusing to start: {problem}",
+                      file=sys.stderr, flush=True)
+                self.error = problem
+                return self._publish_info(w.LEVEL_ERROR, f"refusing to start: {problem}")
+            if problem is None:
+                self._ready = True
+                self.guard.start()
+                self._publish_info(w.LEVEL_OK, STATE_READY)
+                self.get_logger().info(f"ready{self.ready_note}: all peers matched")
+                self._progress()
 
     def _keep(self, stream: str, ns: int, msg: Any) -> None:
         """A subscription callback: buffer ``msg`` for step ``ns`` (unless that step is done)."""
@@ -104,5 +136,25 @@ class LockstepPeer(Node, ABC):
         self.get_logger().error(text)
         self._publish_info(w.LEVEL_ERROR, text)
 
-    def _on_runner_info(self, msg: DiagnosticArray) -> None:
-        self.finished = self.finished or w.run_finished(msg)
+    def linger(self, min_s: float = 1.0, timeout_s: float = 3.0) -> None:
+        """Before the process leaves on an error: give the latched info that says it at least
+        ``min_s`` (discovery of a runner that started with this node) and up to ``timeout_s`` of
+        wall time to reach every runner reader (matched and acknowledged), so that the runner
+        stops at once, naming the cause, instead of waiting for its watchdog."""
+        self.guard.linger()
+        now = time.monotonic()
+        least, end = now + min_s, now + timeout_s
+        while (now < least or not writer_matched(self, self.pub_info, self.info_topic,
+                                                 (n.RUNNER_NODE,))) and now < end:
+            time.sleep(0.05)
+            now = time.monotonic()
+        self.pub_info.wait_for_all_acked(Duration(seconds=max(end - time.monotonic(), 0.1)))
+
+    def _alarm(self, kind: BedAlarmKind, text: str) -> None:
+        """Publish one of the graph guard's alarms on ``alarms``."""
+        ns = max(self.buffer.floor_ns, 0)
+        self.pub_alarm.publish(w.encode_alarm(ns, AlarmEvent(
+            kind.value, ALARM_PRIORITY[kind].value, ns * 1e-9, self.get_name(), text)))
+
+    def _on_runner_info(self, _ns: int, info: RunnerInfo) -> None:
+        self.finished = self.finished or w.final_state_of(info)

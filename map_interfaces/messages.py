@@ -87,6 +87,9 @@ class ControllerStatus:
     measurement_valid: bool
     alarms: str
     controller: str
+    #: Malformed messages this node received so far, ``topic=count`` joined by ``|``
+    #: (:func:`map_interfaces.wire.counts_text`); None (the key left out) = none.
+    malformed: str | None = None
 
 
 @dataclass(frozen=True)
@@ -123,6 +126,7 @@ class PumpStatus:
     faults: str
     stale_commands: int
     intruder_messages: int
+    malformed: str | None = None  # as ControllerStatus.malformed, for the patient node
 
 
 @dataclass(frozen=True)

@@ -31,3 +31,33 @@ PATIENT_INFO_TOPIC = "patient/info"
 CONTROLLER_INFO_TOPIC = "controller/info"
 RUNNER_INFO_TOPIC = "runner/info"
 ESTIMATOR_INFO_TOPIC = "estimator/info"
+
+#: Every node a bed consists of (the estimator only in estimator runs): a second node with one of
+#: these names in a bed's namespace and domain is a second bed (map_interfaces.graph_guard).
+BED_NODES = (PATIENT_NODE, CONTROLLER_NODE, RUNNER_NODE, ESTIMATOR_NODE)
+
+#: The control plane: each topic a node steps, records or starts on, and the one node of the bed
+#: that publishes it. A publisher of another name in the namespace stops the run (docs/safety.md,
+#: "One bed per namespace"), except on ``infusion_rate``, where the pump's intruder policy and
+#: the commander token decide. ``/clock`` is not here: namespaced beds in one domain share it.
+PUBLISHER_OF = {
+    STEP_TOPIC: RUNNER_NODE, COMMAND_TIMEOUT_TOPIC: RUNNER_NODE, RUNNER_INFO_TOPIC: RUNNER_NODE,
+    MAP_TOPIC: PATIENT_NODE, SCHEDULING_TOPIC: PATIENT_NODE, TRUTH_TOPIC: PATIENT_NODE,
+    PUMP_STATUS_TOPIC: PATIENT_NODE, PATIENT_INFO_TOPIC: PATIENT_NODE,
+    ESTIMATE_TOPIC: ESTIMATOR_NODE, ESTIMATOR_INFO_TOPIC: ESTIMATOR_NODE,
+    INFUSION_TOPIC: CONTROLLER_NODE, CONTROLLER_STATUS_TOPIC: CONTROLLER_NODE,
+    CONTROLLER_INFO_TOPIC: CONTROLLER_NODE,
+}
+#: Each bed node's latched info topic (the topic a second node of that name is named on).
+INFO_TOPIC_OF = {node: topic for topic, node in PUBLISHER_OF.items() if topic.endswith("/info")}
+
+
+def endpoint_label(node_namespace: str, node_name: str, gid_hex: str) -> str:
+    """How a publisher on the graph is named in alarms and errors: ``/ns/name (gid <16 hex>)``.
+
+    DDS delivers a participant's node name after its endpoints: until then it is
+    ``(name not yet known)``.
+    """
+    name = node_name if "UNKNOWN" not in node_name else "(name not yet known)"
+    return f"{node_namespace.rstrip('/')}/{name} (gid {gid_hex[:16]})".replace(
+        "_NODE_NAMESPACE_UNKNOWN_", "")

@@ -59,6 +59,7 @@ def spin_until_done(node: Any, executor: Any) -> int:
         executor.spin_once(timeout_sec=0.1)
         node.poll()
         if node.error is not None:
+            getattr(node, "linger", lambda: None)()  # a lockstep peer says it first
             return 1
         if node.finished is not None and node.exit_on_complete:
             return 0

@@ -122,7 +122,15 @@ class PumpAlarmKind(Enum):
     INTRUDER_PUBLISHER = "intruder_publisher"
 
 
-ALARM_PRIORITY: dict[AlarmKind | PumpAlarmKind, AlarmPriority] = {
+class BedAlarmKind(Enum):
+    """Alarms of the graph guard every bed node runs (map_interfaces.graph_guard)."""
+
+    SECOND_BED = "second_bed"  # a second node with a bed node's name in the namespace
+    FOREIGN_PUBLISHER = "foreign_publisher"  # a node outside the bed publishes its control plane
+    MALFORMED_MESSAGE = "malformed_message"  # a message no node of the bed could have sent
+
+
+ALARM_PRIORITY: dict[AlarmKind | PumpAlarmKind | BedAlarmKind, AlarmPriority] = {
     AlarmKind.NON_FINITE_MEASUREMENT: AlarmPriority.MEDIUM,
     AlarmKind.IMPLAUSIBLE_MEASUREMENT: AlarmPriority.MEDIUM,
     AlarmKind.STAMP_OUT_OF_ORDER: AlarmPriority.LOW,
@@ -141,6 +149,9 @@ ALARM_PRIORITY: dict[AlarmKind | PumpAlarmKind, AlarmPriority] = {
     PumpAlarmKind.PUMP_WATCHDOG: AlarmPriority.HIGH,
     PumpAlarmKind.COMMAND_RESUMED: AlarmPriority.LOW,
     PumpAlarmKind.INTRUDER_PUBLISHER: AlarmPriority.HIGH,
+    BedAlarmKind.SECOND_BED: AlarmPriority.HIGH,
+    BedAlarmKind.FOREIGN_PUBLISHER: AlarmPriority.HIGH,
+    BedAlarmKind.MALFORMED_MESSAGE: AlarmPriority.MEDIUM,
 }
 
 #: Alarms that are not about the controller's MAP sample: a step that raised only these did not
@@ -148,7 +159,7 @@ ALARM_PRIORITY: dict[AlarmKind | PumpAlarmKind, AlarmPriority] = {
 NOT_SAMPLE_REJECTIONS: frozenset[str] = frozenset(
     {AlarmKind.SCHEDULING_OUT_OF_BOX.value, AlarmKind.FALLBACK_SAFE_RATE.value,
      AlarmKind.RECOVERED.value, AlarmKind.CONTROLLER_RESYNC.value,
-     *(k.value for k in PumpAlarmKind)})
+     *(k.value for k in PumpAlarmKind), *(k.value for k in BedAlarmKind)})
 
 
 class PumpState(Enum):

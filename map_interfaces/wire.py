@@ -326,7 +326,7 @@ def decode_payload(cls: type[P], values: Mapping[str, str],
             kwargs[f.key] = f.parse(text)
         except ValueError:
             raise MalformedMessageError(f"{cls.__name__}.{f.key}: must be {f.expected}, got "
-                                        f"{text!r}") from None
+                                        f"{shown(text)}") from None
     return cls(**kwargs)
 
 
@@ -374,13 +374,15 @@ def encode_map(sample: MapSample) -> FluidPressure:
 
 
 def delivery_ns(msg: Any) -> int:
-    """Lockstep key of a per-step message: its stamp, or the step a re-sent sample belongs to."""
+    """Lockstep key of a per-step message: its stamp, or the step a re-sent sample belongs to
+    (a ``resent_at_ns:`` suffix that is not a stamp raises MalformedMessageError)."""
     fid = str(msg.header.frame_id)
     if fid.startswith(RESENT_PREFIX):
-        try:
-            return int(fid[len(RESENT_PREFIX):])
-        except ValueError:
-            return -1
+        text = fid[len(RESENT_PREFIX):]
+        if not text.isdigit() or int(text) >= MAX_STAMP_NS:
+            raise MalformedMessageError(f"header.frame_id: must be {RESENT_PREFIX}<stamp ns>, "
+                                        f"got {shown(fid)}")
+        return int(text)
     return header_ns(msg)
 
 
@@ -397,10 +399,20 @@ def encode_step(ns: int, step: StepCommand) -> JointState:
 
 
 def decode_step(msg: JointState) -> StepCommand:
-    """A malformed message (missing names) decodes to NaN: the consumers' conservative path."""
+    """A missing value decodes to NaN (:func:`receive` refuses such a message); the step index
+    must be a whole number >= 0 (else MalformedMessageError)."""
     v = named_values(msg)
     return StepCommand(v.get(STEP_NAMES[0], math.nan), v.get(STEP_NAMES[1], math.nan),
-                       int(v.get(STEP_NAMES[2], -1)))
+                       step_index(v.get(STEP_NAMES[2], 0.0), "step_index"))
+
+
+def step_index(value: float, field: str) -> int:
+    """``value`` as a step index (a whole number >= 0 below 2**31 s of steps), else
+    MalformedMessageError naming ``field``."""
+    if not (math.isfinite(value) and value >= 0 and value == int(value)
+            and value * 1e9 < MAX_STAMP_NS):
+        raise MalformedMessageError(f"{field}: must be a whole number >= 0, got {value!r}")
+    return int(value)
 
 
 def encode_scheduling(ns: int, rho: SchedulingParameters) -> JointState:
@@ -456,7 +468,7 @@ def encode_command_timeout(ns: int, step_index: int) -> JointState:
 
 
 def decode_command_timeout(msg: JointState) -> int:
-    return int(named_values(msg).get(COMMAND_TIMEOUT_NAMES[0], -1))
+    return step_index(named_values(msg).get(COMMAND_TIMEOUT_NAMES[0], 0.0), "step_index")
 
 
 # --------------------------------------------------------------------------------------------
@@ -548,8 +560,12 @@ def encode_runner_info(ns: int, level: int, i: RunnerInfo) -> DiagnosticArray:
 
 def run_finished(msg: DiagnosticArray) -> str | None:
     """The runner's final state (complete, incomplete, failed) if ``runner/info`` says it ended."""
-    state = decode_runner_info(msg).state
-    return state if state in FINAL_STATES else None
+    return final_state_of(decode_runner_info(msg))
+
+
+def final_state_of(info: RunnerInfo) -> str | None:
+    """``info.state`` if it is a final state (complete, incomplete, failed), else None."""
+    return info.state if info.state in FINAL_STATES else None
 
 
 def decode_runner_info(msg: DiagnosticArray) -> RunnerInfo:
@@ -576,3 +592,97 @@ DECODERS: dict[str, Callable[[Any], Any]] = {
     names.RUNNER_INFO_TOPIC: decode_runner_info,
     names.ESTIMATOR_INFO_TOPIC: decode_estimator_info,
 }
+
+
+# --------------------------------------------------------------------------------------------
+# The door: what a bed node accepts from the wire (docs/safety.md, "Malformed messages").
+# --------------------------------------------------------------------------------------------
+#: Bounds far above what a bed sends (18 names, 1 status, 10 values): more is junk.
+MAX_VECTOR = 64
+MAX_STATUSES = 8
+MAX_VALUES = 64
+#: The names a JointState topic must carry.
+REQUIRED_NAMES: dict[str, Sequence[str]] = {
+    names.STEP_TOPIC: STEP_NAMES, names.SCHEDULING_TOPIC: SCHEDULING_NAMES,
+    names.ESTIMATE_TOPIC: ESTIMATE_NAMES, names.TRUTH_TOPIC: TRUTH_NAMES,
+    names.INFUSION_TOPIC: INFUSION_NAMES, names.COMMAND_TIMEOUT_TOPIC: COMMAND_TIMEOUT_NAMES}
+_MODES = frozenset(m.value for m in ControllerMode)
+_STATEFUL = (names.PATIENT_INFO_TOPIC, names.CONTROLLER_INFO_TOPIC, names.ESTIMATOR_INFO_TOPIC,
+             names.RUNNER_INFO_TOPIC)
+
+
+def shown(text: str, limit: int = 60) -> str:
+    """``repr`` of ``text`` cut to ``limit`` characters (error messages stay one short line)."""
+    return repr(text) if len(text) <= limit else repr(text[:limit]) + f"... ({len(text)} chars)"
+
+
+def receive(topic: str, msg: Any, *, max_rate_ml_per_h: float = math.inf) -> Any:
+    """``msg`` of ``topic`` decoded as a bed node takes it in: the door of every subscription.
+
+    A message no node of a bed sends raises :class:`~map_interfaces.errors.MalformedMessageError`
+    (one line naming the field): a stamp that is not a time (``sec`` < 0, ``nanosec`` >= 1e9), a
+    JointState whose ``name`` and ``position`` differ in length, hold more than
+    :data:`MAX_VECTOR` or miss a name of the topic, a DiagnosticArray with no status or more
+    than :data:`MAX_STATUSES` / :data:`MAX_VALUES`, a text that does not read as its field, a
+    step index that is not a whole number, an unknown controller mode, an info without a state,
+    a pump report whose rates are not in [0, ``max_rate_ml_per_h``]. NaN and infinite *values*
+    pass where a bed can send them (a NaN MAP sample is the monitor's; the supervisor judges it).
+    """
+    stamp = msg.header.stamp if hasattr(msg, "header") else getattr(msg, "clock", None)
+    if stamp is not None and not (stamp.sec >= 0 and stamp.nanosec < 1_000_000_000):
+        raise MalformedMessageError(f"header.stamp: must be a time >= 0, got sec={stamp.sec} "
+                                    f"nanosec={stamp.nanosec}")
+    if isinstance(msg, JointState):
+        _check_vector(msg, REQUIRED_NAMES.get(topic, ()))
+    elif isinstance(msg, DiagnosticArray):
+        _check_statuses(msg)
+    value = DECODERS[topic](msg)
+    if hasattr(msg, "header"):
+        delivery_ns(msg)  # a re-sent sample's step must read
+    if topic == names.CONTROLLER_STATUS_TOPIC and value.mode not in _MODES:
+        raise MalformedMessageError(f"ControllerStatus.mode: must be one of "
+                                    f"{', '.join(sorted(_MODES))}, got {shown(value.mode)}")
+    if topic in _STATEFUL and not value.state:
+        raise MalformedMessageError(f"{type(value).__name__}.state: missing")
+    if topic == names.PUMP_STATUS_TOPIC:
+        for key in ("rate_ml_per_h", "delivered_ml_per_h"):
+            rate = getattr(value, key)
+            if not 0.0 <= rate <= max_rate_ml_per_h:
+                raise MalformedMessageError(f"PumpStatus.{key}: must be in [0, "
+                                            f"{max_rate_ml_per_h:g}] ml/h, got {rate!r}")
+    return value
+
+
+def _check_vector(msg: JointState, required: Sequence[str]) -> None:
+    if len(msg.name) != len(msg.position):
+        raise MalformedMessageError(f"JointState: {len(msg.name)} names but "
+                                    f"{len(msg.position)} positions")
+    if len(msg.name) > MAX_VECTOR:
+        raise MalformedMessageError(f"JointState: {len(msg.name)} names, at most {MAX_VECTOR}")
+    missing = [k for k in required if k not in msg.name]
+    if missing:
+        raise MalformedMessageError(f"JointState.name: missing {', '.join(missing)}")
+
+
+def _check_statuses(msg: DiagnosticArray) -> None:
+    if not 1 <= len(msg.status) <= MAX_STATUSES:
+        raise MalformedMessageError(f"DiagnosticArray.status: must hold 1 to {MAX_STATUSES} "
+                                    f"statuses, got {len(msg.status)}")
+    if len(msg.status[0].values) > MAX_VALUES:
+        raise MalformedMessageError(f"DiagnosticArray.status[0].values: {len(msg.status[0].values)}"
+                                    f" values, at most {MAX_VALUES}")
+
+
+def counts_text(counts: Mapping[str, int]) -> str | None:
+    """``topic=count`` joined by ``|`` (None when empty): the ``malformed`` field of a status."""
+    return "|".join(f"{t}={c}" for t, c in sorted(counts.items())) or None
+
+
+def counts_of(text: str | None) -> dict[str, int]:
+    """Inverse of :func:`counts_text` (an entry that does not read is left out)."""
+    out: dict[str, int] = {}
+    for part in (text or "").split("|"):
+        topic, _, count = part.rpartition("=")
+        if topic and count.isdigit():
+            out[topic] = int(count)
+    return out

@@ -6,14 +6,13 @@ events. Per step ``k``: on ``scenario/step`` for ``t_k``, ``observe`` and publis
 ``scenario/command_timeout``), the pump's policy (:mod:`map_patient_node.pump`), ``deliver`` to
 ``t_{k+1}`` and ``pump/status``. A command is applied only if its ``header.frame_id`` is the
 commander token the controller announced in ``controller/info``; each step the graph is checked
-for other publishers of ``infusion_rate`` in this namespace (docs/safety.md).
+for other publishers of ``infusion_rate`` in this namespace (docs/safety.md). Every message is
+decoded at the door (:meth:`~map_interfaces.lockstep_peer.LockstepPeer.listen`).
 """
 
 from __future__ import annotations
 
-import math
 import sys
-import time
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -25,22 +24,20 @@ from map_interfaces.lockstep_peer import LockstepPeer
 from map_interfaces.messages import (
     STATE_WAITING_FOR_PEERS,
     AlarmEvent,
+    ControllerInfo,
+    InfusionCommand,
     MapSample,
     PatientInfo,
     PumpStatus,
+    StepCommand,
     Truth,
 )
 from map_interfaces.node_runtime import missing_publishers, missing_writers, run_node
 from map_interfaces.params import PATIENT_PARAMS, declare
 from map_interfaces.stamps import s_to_stamp, stamp_to_s
 from map_interfaces.values import AlarmPriority
-from map_patient_node.pump import Pump, PumpPolicy, commander_label
+from map_patient_node.pump import Pump, PumpPolicy
 from map_patient_node.step import build_faults, build_patient, deliver, observe
-
-#: Wall time an endpoint of the command topic may stay nameless on the graph before the graph
-#: check judges it (DDS delivers a participant's node names after its endpoints; a restarted
-#: controller is nameless for a moment). Its commands are judged by the token check meanwhile.
-NAMING_GRACE_S = 2.0
 
 
 class PatientNode(LockstepPeer):
@@ -58,25 +55,21 @@ class PatientNode(LockstepPeer):
         self.commander_token = ""
         # commands whose token is not (yet) announced: a restarted controller's first commands
         # can arrive before its latched controller/info (topics are not ordered between them)
-        self.unverified: list[JointState] = []
+        self.unverified: list[tuple[int, InfusionCommand]] = []
         self.n_stale = 0
         self.n_intruder_msgs = 0
-        # command-topic endpoints whose node name discovery has not delivered yet (GID -> wall
-        # time first seen): a restarted controller's publisher shows up nameless for a moment
-        self.nameless_since: dict[str, float] = {}
 
         pub = self.create_publisher
         self.pub_map = pub(FluidPressure, n.MAP_TOPIC, w.STEP_QOS)
         self.pub_sched = pub(JointState, n.SCHEDULING_TOPIC, w.STEP_QOS)
         self.pub_truth = pub(JointState, n.TRUTH_TOPIC, w.STEP_QOS)
         self.pub_pump = pub(DiagnosticArray, n.PUMP_STATUS_TOPIC, w.STEP_QOS)
-        self.pub_alarm = pub(DiagnosticArray, n.ALARMS_TOPIC, w.EVENT_QOS)
-        sub = self.create_subscription
-        self.sub_timeout = sub(JointState, n.COMMAND_TIMEOUT_TOPIC, self._on_timeout, w.RECORDER_QOS)
-        self.sub_ctrl_info = sub(DiagnosticArray, n.CONTROLLER_INFO_TOPIC, self._on_controller_info,
-                                 w.INFO_QOS)
-        self.sub_step = sub(JointState, n.STEP_TOPIC, self._on_step, w.RECORDER_QOS)
-        self.sub_rate = sub(JointState, n.INFUSION_TOPIC, self._on_rate, w.RECORDER_QOS)
+        self.sub_timeout = self.listen(n.COMMAND_TIMEOUT_TOPIC, self._on_timeout, w.RECORDER_QOS)
+        self.sub_ctrl_info = self.listen(n.CONTROLLER_INFO_TOPIC, self._on_controller_info,
+                                         w.INFO_QOS)
+        self.sub_step = self.listen(n.STEP_TOPIC, lambda ns, v: self._keep("step", ns, v),
+                                    w.RECORDER_QOS)
+        self.sub_rate = self.listen(n.INFUSION_TOPIC, self._on_rate, w.RECORDER_QOS)
         self.lifeline = self.sub_step
         self._publish_info(w.LEVEL_WARN, STATE_WAITING_FOR_PEERS)
 
@@ -111,34 +104,31 @@ class PatientNode(LockstepPeer):
             sc.model_dump_json()))
 
     # --- lockstep -----------------------------------------------------------------------
-    def _on_step(self, msg: JointState) -> None:
-        self._keep("step", w.header_ns(msg), msg)
-
-    def _on_controller_info(self, msg: DiagnosticArray) -> None:
-        token = w.decode_controller_info(msg).commander_token
+    def _on_controller_info(self, _ns: int, info: ControllerInfo) -> None:
+        token = info.commander_token
         if token and token != self.commander_token:
             if self.commander_token:
                 self.get_logger().warn("new commander token: the controller restarted")
             self.commander_token = token
             held, self.unverified = self.unverified, []
-            for m in held:
-                self._on_rate(m)
+            for ns, command in held:
+                self._on_rate(ns, command)
 
-    def _on_rate(self, msg: JointState) -> None:
-        if not self.external and (msg.header.frame_id != self.commander_token
+    def _on_rate(self, ns: int, command: InfusionCommand) -> None:
+        if not self.external and (command.token != self.commander_token
                                   or not self.commander_token):
-            self.unverified.append(msg)  # judged when its step is actuated (_reject_unverified)
+            self.unverified.append((ns, command))  # judged at its step's actuation
             return
-        ns, current = w.header_ns(msg), self.k * self.h_ns
+        current = self.k * self.h_ns
         if ns > current or (ns == current and ns not in self.timeouts):
-            self.buffer.put("rate", ns, msg)
+            self.buffer.put("rate", ns, command)
             self._progress()
         else:  # for a step already actuated (e.g. after a command timeout): never applied
             self.n_stale += 1
             self.pump.stale_command(self.k * self.h_s, stamp_to_s(ns, self.h_s, self.h_ns))
 
-    def _on_timeout(self, msg: JointState) -> None:
-        if (ns := w.header_ns(msg)) >= self.k * self.h_ns:
+    def _on_timeout(self, ns: int, _step_index: int) -> None:
+        if ns >= self.k * self.h_ns:
             self.timeouts.add(ns)
             self._progress()
 
@@ -156,22 +146,22 @@ class PatientNode(LockstepPeer):
             if rate is None and ns not in self.timeouts:
                 return
             self.timeouts.discard(ns)
-            self._actuate(ns, None if rate is None else w.decode_infusion(rate).rate_ml_per_h)
+            self._actuate(ns, None if rate is None else rate.rate_ml_per_h)
             self.k += 1
             self.measured = False
             self.buffer.advance(self.k * self.h_ns)
 
-    def _measure(self, ns: int, step: JointState) -> None:
+    def _measure(self, ns: int, step: StepCommand) -> None:
         """Step part 1: what the monitor and the scheduling source report at ``t_k``."""
         t_s = self.k * self.h_s  # same as the in-process loop
         obs = observe(self.patient, self.scenario, t_s, self.faults)
         meas = obs.measurement
-        sent = w.decode_step(step).output_disturbance_mmhg
-        if sent != meas.output_disturbance_mmhg:
-            return self._fail(f"step {self.k}: the runner's output disturbance {sent!r} mmHg "
-                              f"differs from this patient's scenario "
+        if (sent := step.output_disturbance_mmhg) != meas.output_disturbance_mmhg:
+            return self._fail(f"step {self.k}: the output disturbance on '{n.STEP_TOPIC}' "
+                              f"({sent!r} mmHg) differs from this patient's scenario "
                               f"({meas.output_disturbance_mmhg!r} mmHg): nodes were started "
-                              "with different scenarios")
+                              f"with different scenarios, or another node publishes it "
+                              f"({self.guard.labels(n.STEP_TOPIC)})")
         stamp = ns if self.faults is None else s_to_stamp(obs.stamp_s, self.h_s, self.h_ns)
         self.pub_map.publish(w.encode_map(MapSample(stamp, ns, obs.map_mmhg)))
         self.pub_sched.publish(w.encode_scheduling(ns, obs.rho_hat))
@@ -185,12 +175,13 @@ class PatientNode(LockstepPeer):
         self._reject_unverified(ns, t_s)
         self._check_commanders(t_s)
         decision = self.pump.step(t_s, command)
+        self.controller_silent = command is None
         delivered = deliver(self.patient, self.scenario, t_s, decision.rate_ml_per_h, self.faults)
         self.pub_pump.publish(w.encode_pump_status(ns, PumpStatus(
             decision.state.value, decision.commanded_ml_per_h, decision.rate_ml_per_h,
             delivered, "|".join(a.kind.value for a in decision.alarms),
             "|".join(f.kind for f in self.scenario.faults if f.active(t_s)), self.n_stale,
-            self.n_intruder_msgs)))
+            self.n_intruder_msgs, w.counts_text(self.guard.counts))))
         for a in decision.alarms:
             self.pub_alarm.publish(w.encode_alarm(ns, AlarmEvent(
                 a.kind.value, a.priority.value, a.t_s, w.PUMP_STATUS_NAME, a.message)))
@@ -202,27 +193,19 @@ class PatientNode(LockstepPeer):
 
     def _reject_unverified(self, ns: int, t_s: float) -> None:
         """Commands for steps up to ``ns`` whose token was never announced come from an intruder."""
-        due = [m for m in self.unverified if w.header_ns(m) <= ns]
-        self.unverified = [m for m in self.unverified if w.header_ns(m) > ns]
-        for m in due:
+        due = [c for s, c in self.unverified if s <= ns]
+        self.unverified = [(s, c) for s, c in self.unverified if s > ns]
+        for command in due:
             self.n_intruder_msgs += 1
-            self.pump.intruder(t_s, f"sender frame_id {m.header.frame_id!r}")
+            self.pump.intruder(t_s, f"sender frame_id {command.token!r}")
 
     def _check_commanders(self, t_s: float) -> None:
-        """Graph check: every publisher of the command topic must be our controller."""
-        infos = self.get_publishers_info_by_topic(self.resolve_topic_name(n.INFUSION_TOPIC))
-        now = time.monotonic()
-        nameless = {bytes(i.endpoint_gid).hex() for i in infos if "UNKNOWN" in i.node_name}
-        self.nameless_since = {g: self.nameless_since.get(g, now) for g in nameless}
-        others = [i for i in infos if (i.node_name, i.node_namespace)
-                  != (self.commander, self.get_namespace())
-                  and now - self.nameless_since.get(bytes(i.endpoint_gid).hex(), -math.inf)
-                  >= NAMING_GRACE_S]
-        for info in others:
-            gid = bytes(info.endpoint_gid).hex()
-            who = commander_label(info.node_namespace, info.node_name, gid)
-            if self.pump.intruder(t_s, who, key=gid):
-                self.get_logger().error(f"intruder on '{n.INFUSION_TOPIC}': {who}")
+        """Graph check: every publisher of the command topic must be our controller (a nameless
+        one is judged after the guard's naming grace; its commands face the token meanwhile)."""
+        others = self.guard.strangers(n.INFUSION_TOPIC, self.commander)
+        for e in others:
+            if self.pump.intruder(t_s, e.label, key=e.gid):
+                self.get_logger().error(f"intruder on '{n.INFUSION_TOPIC}': {e.label}")
         self.pump.intruder_present = bool(others)
 
 

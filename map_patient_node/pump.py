@@ -36,13 +36,6 @@ from map_interfaces.values import ALARM_PRIORITY, AlarmPriority, PumpAlarmKind, 
 _DEFAULT = PumpSpec()  # the scenario file format is the one source of the defaults
 
 
-def commander_label(node_namespace: str, node_name: str, gid_hex: str) -> str:
-    """How an unexpected commander is named in alarms: ``/ns/name (gid <first 16 hex>)``."""
-    name = node_name if "UNKNOWN" not in node_name else "(name not yet known)"
-    return f"{node_namespace.rstrip('/')}/{name} (gid {gid_hex[:16]})".replace(
-        "_NODE_NAMESPACE_UNKNOWN_", "")
-
-
 @dataclass(frozen=True)
 class PumpAlarm:
     t_s: float

@@ -19,7 +19,7 @@ import sys
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
-from sensor_msgs.msg import FluidPressure, JointState
+from sensor_msgs.msg import JointState
 
 from map_interfaces import names as n
 from map_interfaces import wire as w
@@ -46,11 +46,10 @@ class EstimatorNode(LockstepPeer):
         self.n_done = 0
 
         self.pub_estimate = self.create_publisher(JointState, n.ESTIMATE_TOPIC, w.STEP_QOS)
-        sub = self.create_subscription
-        self.sub_map = sub(FluidPressure, n.MAP_TOPIC,
-                           lambda m: self._keep("map", w.delivery_ns(m), m), w.RECORDER_QOS)
-        self.sub_pump = sub(DiagnosticArray, n.PUMP_STATUS_TOPIC,
-                            lambda m: self._keep("pump", w.header_ns(m), m), w.RECORDER_QOS)
+        self.sub_map = self.listen(n.MAP_TOPIC, lambda ns, v: self._keep("map", ns, v),
+                                   w.RECORDER_QOS)
+        self.sub_pump = self.listen(n.PUMP_STATUS_TOPIC, lambda ns, v: self._keep("pump", ns, v),
+                                    w.RECORDER_QOS)
         self._publish_info(w.LEVEL_WARN, STATE_WAITING_FOR_PEERS)
 
     # --- readiness --------------------------------------------------------------------
@@ -91,9 +90,10 @@ class EstimatorNode(LockstepPeer):
     def _answer(self, ns: int) -> None:
         """One period, with the arguments the in-process loop passes (same floats, same order)."""
         assert self.k is not None
-        sample = w.decode_map(self.buffer.pop("map", ns))
-        rate = (w.decode_pump_status(self.buffer.pop("pump", ns - self.h_ns)).delivered_ml_per_h
-                if self.n_done > 0 else None)
+        sample = self.buffer.pop("map", ns)
+        pump = self.buffer.pop("pump", ns - self.h_ns) if self.n_done > 0 else None
+        rate = None if pump is None else pump.delivered_ml_per_h
+        self.controller_silent = pump is not None and not math.isfinite(pump.commanded_ml_per_h)
         estimate = self.estimator.update(self.k * self.h_s, sample.map_mmhg, rate,
                                          stamp_to_s(sample.stamp_ns, self.h_s, self.h_ns))
         self.pub_estimate.publish(w.encode_estimate(ns, estimate))

@@ -25,7 +25,7 @@ PACKAGES = ("map_interfaces", "map_patient_node", "lpv_controller_node", "schedu
 #: one ROS package per process: each holds its pure core and its ``node`` module
 NODE_PACKAGES = {"map_patient_node", "lpv_controller_node", "scheduling_estimator"}
 CONTRACT_ROS = {"map_interfaces.wire", "map_interfaces.node_runtime", "map_interfaces.params",
-                "map_interfaces.lockstep_peer"}
+                "map_interfaces.lockstep_peer", "map_interfaces.graph_guard"}
 #: the controller's file formats gain_synthesis writes (the paper's gain grid, the lpv-2dof design)
 DESIGN_FILE_FORMATS = {"lpv_controller_node.gain_grid", "lpv_controller_node.two_dof_design"}
 FLOORS = ("contract", "contract-ros", "core", "node", "engine", "ros", "studies", "cli")

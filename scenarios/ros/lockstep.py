@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -29,7 +30,7 @@ from map_interfaces.stamps import stamp_to_s
 from map_interfaces.values import EXTERNAL, NO_COMMAND, ControllerMode
 from map_patient_node.patient import Measurement
 from scenarios.engine.closed_loop import StepRecord, make_record
-from scenarios.engine.results import ResultWriter
+from scenarios.engine.results import ResultWriter, read_manifest
 
 #: (topic, owner) of every answer a step waits for.
 ANSWERS = (
@@ -133,11 +134,18 @@ class Answers:
         # joins the run mid-step answers after the command timeout): reported on the next row
         self.carried_alarms: list[str] = []
 
-    def put(self, topic: str, ns: int, value: Any) -> None:
-        if ns >= self.now_ns:
+    def put(self, topic: str, ns: int, value: Any) -> str | None:
+        """Keep an answer of step ``ns``. An answer no node of this bed sends - for a step not
+        started yet, or a second one for a step - is not kept: its text is returned."""
+        if ns > self.now_ns or (ns == self.now_ns and ns in self.store[topic]):
+            k = ns / self.h_ns
+            return (f"a second answer on '{topic}' for step {k:g}" if ns == self.now_ns else
+                    f"an answer on '{topic}' for step {k:g}, which has not started")
+        if ns == self.now_ns:
             self.store[topic][ns] = value
         elif topic == n.CONTROLLER_STATUS_TOPIC and value.alarms:
             self.carried_alarms.append(value.alarms)
+        return None
 
     def missing(self, ns: int, timed_out: bool = False) -> list[tuple[str, str]]:
         """(topic, owner) still missing for step ``ns``; after a command timeout, the patient's."""
@@ -243,9 +251,17 @@ def effective_scenario(runner: Scenario, infos: Mapping[str, Any], expected_kind
 
 
 def open_result_writer(settings: RunnerSettings, scenario: Scenario, kind: str,
-                       namespace: str) -> ResultWriter:
-    """The run's result folder (``results/<scenario>_<kind>_ros`` unless ``out_dir`` is set)."""
+                       namespace: str, *, before_start: bool = False) -> ResultWriter:
+    """The run's result folder (``results/<scenario>_<kind>_ros`` unless ``out_dir`` is set).
+
+    ``before_start``: the folder of a run that failed before its first step; if the folder is
+    another run's still marked running (a second bed with the same ``out_dir``), it is left
+    alone and ``<folder>_failed_<pid>`` beside it is written instead.
+    """
     out = Path(settings.out_dir or f"results/{scenario.name}_{kind}_ros")
+    if before_start and (out / "manifest.json").exists() and \
+            read_manifest(out).get("reason") == "running":
+        out = out.with_name(f"{out.name}_failed_{os.getpid()}")
     return ResultWriter(out, scenario, kind, path_kind="ros2-three-process", extra={
         "ros": {"namespace": namespace,
                 "recording": "recording.mcap" if settings.record else None,
@@ -304,11 +320,17 @@ def controller_silent(missing: list[tuple[str, str]]) -> bool:
         t in MEASURE_TOPICS for t, _ in missing)
 
 
+#: The reason of a run that failed before its first step (its folder holds the manifest only).
+BEFORE_START = "failed before start: "
+
+
 def final_state(complete: bool, reason: str) -> str:
-    """``runner/info`` state at the end: complete, failed (watchdog, error) or incomplete."""
+    """``runner/info`` state at the end: complete, failed (watchdog, error, before the start)
+    or incomplete."""
     if complete:
         return "complete"
-    return "failed" if "watchdog" in reason or "error" in reason else "incomplete"
+    failed = "watchdog" in reason or "error" in reason or reason.startswith(BEFORE_START)
+    return "failed" if failed else "incomplete"
 
 
 def diagnose(k: int, period_s: float, watchdog_s: float, missing: list[tuple[str, str]],

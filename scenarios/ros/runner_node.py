@@ -6,6 +6,10 @@ write and records every message, as the CDR bytes that travelled, in ``recording
 to a viewer, :mod:`scenarios.ros.live`). A wall-clock watchdog names a node that does not answer; with
 ``command_grace_s`` > 0 a silent controller does not stop the run (the pump decides).
 ``real_time_factor`` > 0 paces the steps. SIGINT or SIGTERM: recording flushed, folder marked incomplete.
+Its graph guard (:mod:`map_interfaces.graph_guard`) judges every control-plane topic: a second bed or a
+foreign publisher stops the run (it is never marked complete); every message is decoded at the door
+(:func:`map_interfaces.wire.receive`), a malformed one is dropped and counted in the manifest. A run that
+fails before its first step still leaves a folder (its manifest says why).
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
-from rclpy.serialization import deserialize_message, serialize_message
+from rclpy.serialization import serialize_message
 from rclpy.time import Time as RosTime
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -31,9 +35,10 @@ from map_interfaces.params import RUNNER_PARAMS, declare, declare_scenario
 from map_interfaces.scenario import Scenario
 from map_interfaces.stamps import period_ns
 from map_interfaces.stopping import Stopped, stop_signals_ignored
+from scenarios.ros.intake import RunnerIntake
 from scenarios.ros.live import open_live
 from scenarios.ros.lockstep import (
-    ANSWERS,
+    BEFORE_START,
     RUNNER_SETTINGS,
     Answers,
     RunFailed,
@@ -47,12 +52,6 @@ from scenarios.ros.lockstep import (
     spin_while,
 )
 from scenarios.ros.recording import RunRecording
-
-#: The latched infos the runner decodes (readiness, token, scenario): topic -> owner.
-_INFOS = {n.PATIENT_INFO_TOPIC: n.PATIENT_NODE, n.CONTROLLER_INFO_TOPIC: n.CONTROLLER_NODE,
-          n.ESTIMATOR_INFO_TOPIC: n.ESTIMATOR_NODE}
-#: Recorded only (latched event topics and the operator's requests).
-_EVENTS = (n.CONTROLLER_MODE_TOPIC, n.ALARMS_TOPIC, n.OPERATOR_TOPIC)
 
 
 class RunnerNode(Node):
@@ -68,50 +67,18 @@ class RunnerNode(Node):
         self.h_ns = period_ns(self.scenario.control_period_s)
         self.external = self.settings.external_controller  # '' = the shipped controller node
         self.answers = Answers(self.scenario, self.h_ns, external=bool(self.external))
-        self.infos: dict[str, Any] = {}
-        self.info_levels: dict[str, int] = {}
         self.live = open_live(self.settings, self.scenario, self.resolve_topic_name, self.get_logger())
         self.recording = RunRecording(self.resolve_topic_name, live=self.live)
         self.writer: Any = None
+        self.intake = RunnerIntake(self, self.scenario, self.answers, self.recording)
+        self.infos, self.guard, self.subs = self.intake.infos, self.intake.guard, self.intake.subs
 
         pub = self.create_publisher
         self.pub_clock = pub(Clock, n.CLOCK_TOPIC, w.CLOCK_QOS)
         self.pub_step = pub(JointState, n.STEP_TOPIC, w.STEP_QOS)
         self.pub_info = pub(DiagnosticArray, n.RUNNER_INFO_TOPIC, w.INFO_QOS)
         self.pub_timeout = pub(JointState, n.COMMAND_TIMEOUT_TOPIC, w.STEP_QOS)
-        raw = self.create_subscription
-        self.subs = [raw(w.TOPICS[t][0], t, self._answer_cb(t), w.RECORDER_QOS, raw=True)
-                     for t, _ in ANSWERS]
-        others = [(t, w.RECORDER_INFO_QOS) for t in _INFOS] + [(t, w.TOPICS[t][1]) for t in _EVENTS]
-        self.other_subs = [raw(w.TOPICS[t][0], t, self._other_cb(t), q, raw=True) for t, q in others]
         self._publish_info(w.LEVEL_WARN, RunnerInfo(STATE_WAITING, self.scenario.name))
-
-    # --- callbacks (raw CDR: recorded as received, decoded once) -------------------------
-    def _answer_cb(self, topic: str) -> Any:
-        msg_type, decode = w.TOPICS[topic][0], w.DECODERS[topic]
-
-        def cb(data: bytes) -> None:
-            msg = deserialize_message(data, msg_type)
-            value: Any = decode(msg)
-            self.recording.write(topic, w.header_ns(msg), data)
-            if topic == n.INFUSION_TOPIC and value.token != getattr(
-                    self.infos.get(n.CONTROLLER_NODE), "commander_token", ""):
-                return  # not the announced controller: recorded, never the step's command
-            self.answers.put(topic, w.delivery_ns(msg), value)
-        return cb
-
-    def _other_cb(self, topic: str) -> Any:
-        """Latched infos (decoded: readiness, token, scenario) and events: recorded."""
-        msg_type = w.TOPICS[topic][0]
-
-        def cb(data: bytes) -> None:
-            msg = deserialize_message(data, msg_type)
-            if (owner := _INFOS.get(topic)) is not None:
-                self.infos[owner] = w.DECODERS[topic](msg)
-                self.info_levels[owner] = w.diagnostic_level(msg)
-            ns = w.header_ns(msg) if topic in _EVENTS and hasattr(msg, "header") else self.answers.now_ns
-            self.recording.write(topic, ns, data)
-        return cb
 
     def _publish(self, pub: Any, topic: str, msg: Any, ns: int) -> None:
         data = serialize_message(msg)
@@ -133,23 +100,28 @@ class RunnerNode(Node):
             [(self, self.pub_step, n.STEP_TOPIC, (n.PATIENT_NODE, commander)),
              (self, self.pub_timeout, n.COMMAND_TIMEOUT_TOPIC, (n.PATIENT_NODE,))]
             + [(self, self.pub_clock, n.CLOCK_TOPIC, (n.FAULT_AGENT_NODE,))] * agent)
-        return missing + missing_publishers([(sub, t, o) for sub, (t, o) in
-                                             zip(self.subs, ANSWERS, strict=True)
-                                             if (t, o) in self.answers.expected])
+        return missing + missing_publishers([(self.subs[t], t, o) for t, o in self.answers.expected])
 
     def _wait_ready(self, executor: Any) -> None:
+        """Until every node is ready, its writers matched and the graph clear (a second bed or a
+        foreign publisher: RunFailed)."""
         timeout_s = self.settings.ready_timeout_s
         deadline = time.monotonic() + timeout_s
-        while missing := self._missing_ready():
+        while True:
+            problem, missing = self.guard.readiness(), self._missing_ready()
+            if problem:
+                raise RunFailed(problem)
+            if problem is None and not missing:
+                return self.guard.start()
             executor.spin_once(timeout_sec=0.05)
             self._check_node_errors()
             if time.monotonic() > deadline:
-                raise RunFailed(f"nodes not ready after {timeout_s:g} s: waiting for " + "; ".join(missing))
+                raise RunFailed(f"nodes not ready after {timeout_s:g} s: waiting for "
+                                + ("; ".join(missing) or "the name of a publisher"))
 
     def _check_node_errors(self) -> None:
-        for owner, level in self.info_levels.items():
-            if level >= w.LEVEL_ERROR:
-                raise RunFailed(f"{owner} reported an error: {self.infos[owner].state}")
+        if problem := self.intake.verdict():
+            raise RunFailed(problem)
 
     def _run_steps(self, executor: Any, scenario: Scenario) -> None:
         h, cfg = scenario.control_period_s, self.settings
@@ -167,6 +139,7 @@ class RunnerNode(Node):
                 executor, self.answers, k, h, cfg, check=self._check_node_errors,
                 on_timeout=functools.partial(self._command_timeout, ns, k),
                 publishers=lambda t: self.count_publishers(self.resolve_topic_name(t)))
+            self.intake.silent = timed_out
             record = self.answers.record(ns, reference, timed_out)
             self.writer.add(record)
             self.live.add(record)  # the live view's derived channels (a no-op when it is off)
@@ -196,9 +169,13 @@ class RunnerNode(Node):
             wall0 = time.monotonic()
             self._run_steps(executor, scenario)
             wall = time.monotonic() - wall0
+            self._check_node_errors()
+            if problem := self.guard.check():  # the last word before "complete"
+                raise RunFailed(problem)
         except RunFailed as exc:
             print(f"{n.RUNNER_NODE}: error: {exc}", file=sys.stderr, flush=True)
-            self.finish(executor, False, f"error: {exc}")
+            self.finish(executor, False, f"error: {exc}" if self.writer else f"{BEFORE_START}{exc}")
+            self.guard.linger()
             return 1
         self.finish(executor, True, "complete")
         log.info(f"complete: {scenario.n_steps} steps, {scenario.duration_s:g} s sim in {wall:.2f} s wall "
@@ -215,12 +192,19 @@ class RunnerNode(Node):
     def crashed(self, exc: BaseException) -> None:
         """An unexpected error: flush, mark the folder incomplete with it (the traceback follows)."""
         with stop_signals_ignored():
-            self.finish(None, False, f"crashed: {type(exc).__name__}: {exc}")
+            self.finish(None, False, ("" if self.writer else BEFORE_START)
+                        + f"crashed: {type(exc).__name__}: {exc}")
 
     def finish(self, executor: Any, complete: bool, reason: str) -> None:
         """Flush the recording, finalize the folder, tell the nodes, give them time to leave.
 
-        The folder is finalized even when closing the recording fails (the failure is logged)."""
+        The folder is finalized even when closing the recording fails (the failure is logged); a
+        run that failed before its first step gets one now (manifest, no rows)."""
+        if self.writer is None and reason.startswith(BEFORE_START):
+            kind = (self.external or self.settings.control_law
+                    or getattr(self.infos.get(n.CONTROLLER_NODE), "controller", "") or "unknown")
+            self.writer = open_result_writer(self.settings, self.scenario, kind,
+                                             self.get_namespace(), before_start=True)
         rows = self.writer.rows if self.writer is not None else 0
         with contextlib.suppress(Exception):  # the context may be shut down already
             self._publish_info(w.LEVEL_OK if complete else w.LEVEL_ERROR, RunnerInfo(
@@ -230,7 +214,8 @@ class RunnerNode(Node):
         except Exception as exc:  # the folder must still be finalized
             print(f"{n.RUNNER_NODE}: error: closing the recording failed: {exc}", file=sys.stderr)
         if self.writer is not None:
-            self.writer.finalize(complete, reason, plots=self.settings.plots)
+            self.writer.finalize(complete, reason, plots=self.settings.plots,
+                                 extra={"malformed_messages": self.intake.malformed_counts()})
         if executor is not None and complete:
             spin_while(executor, lambda: self.pub_info.get_subscription_count() > 0, 3.0)
 
