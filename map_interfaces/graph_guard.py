@@ -42,6 +42,10 @@ CHECK_PERIOD_S = 0.1
 #: Wall time an endpoint may stay nameless on the graph before it is judged: DDS delivers a
 #: participant's node names after its endpoints (a restarted controller is nameless for a moment).
 NAMING_GRACE_S = 2.0
+#: Wall time one node's view of the graph may lag another's (discovery is per participant): a
+#: node that ran stays at least this long after a failed run (:meth:`GraphGuard.linger`), and one
+#: not ready yet waits this long after a runner's final state before it leaves.
+SETTLE_S = 2.0
 #: Wall time a node stopped by a second bed stays on the graph while that bed is there, at most:
 #: the other bed's nodes may check the graph seconds after this one saw them appear (their
 #: start-up), and they must see this bed to refuse.
@@ -88,7 +92,6 @@ class GraphGuard:
         self._nameless: dict[str, float] = {}  # endpoint GID -> wall time first seen nameless
         self._unsettled = False
         self._next_s = 0.0
-        self.second_bed_seen = False
 
     # --- what is watched --------------------------------------------------------------
     def watch(self, topic: str) -> None:
@@ -189,17 +192,22 @@ class GraphGuard:
                 self.baseline[name] = count  # a killed node leaves the graph late, or now
         return self._foreign()
 
-    def linger(self, timeout_s: float = LINGER_S) -> None:
-        """After a second bed stopped this node: stay on the graph while that bed is there (at
-        most ``timeout_s``), so that its nodes, which may check later, see this bed and refuse."""
-        end = time.monotonic() + timeout_s
-        limit = self.baseline or dict.fromkeys(n.BED_NODES, 1)
-        while self.second_bed_seen and time.monotonic() < end and any(
-                count > limit[name] for name, count in self.instances().items()):
+    def linger(self, min_s: float = 0.0, timeout_s: float = LINGER_S) -> None:
+        """Before a node that ran leaves: stay on the graph while a second bed is there (more
+        bed nodes than at the start; at least ``min_s``, for this node's view of the graph to
+        catch up, at most ``timeout_s``), so that its nodes, which may check the graph later
+        than this bed saw them appear, see this bed and refuse. Returns at once for a node that
+        never started (it refused: the other bed is older)."""
+        if self.baseline is None:
+            return
+        now = time.monotonic()
+        least, end = now + min_s, now + timeout_s
+        while now < end and (now < least or any(
+                count > self.baseline[name] for name, count in self.instances().items())):
             time.sleep(0.05)
+            now = time.monotonic()
 
     def _second_bed(self, name: str, what: str) -> str:
-        self.second_bed_seen = True
         ns = self.node.get_namespace()
         text = (f"second bed in namespace '{ns}' of ROS domain {self.node.context.get_domain_id()}"
                 f": {what} '{ns.rstrip('/')}/{name}' ({self.labels(n.INFO_TOPIC_OF[name])}); {FIX}")

@@ -30,7 +30,7 @@ from rclpy.parameter import Parameter
 
 from map_interfaces import names as n
 from map_interfaces import wire as w
-from map_interfaces.graph_guard import GraphGuard, guard_clock
+from map_interfaces.graph_guard import SETTLE_S, GraphGuard, guard_clock
 from map_interfaces.messages import STATE_READY, AlarmEvent, RunnerInfo
 from map_interfaces.node_runtime import runner_left, writer_matched
 from map_interfaces.params import ScenarioParam, declare, declare_scenario, reject_changes
@@ -67,6 +67,7 @@ class LockstepPeer(Node, ABC):
         self.finished: str | None = None
         self.error: str | None = None
         self._ready = False
+        self._early: tuple[RunnerInfo, float] | None = None  # a run's end seen before ready
         #: The last pump decision had no controller command (a new controller is its restart).
         self.controller_silent = False
         self.guard = GraphGuard(self, self._alarm, restarting=lambda: self.controller_silent,
@@ -112,18 +113,28 @@ class LockstepPeer(Node, ABC):
             self.finished = self.finished or runner_left(self.lifeline)
             if self.error is None and (problem := self.guard.poll()):
                 self._fail(problem)
+        elif self._early and time.monotonic() - self._early[1] > SETTLE_S:
+            info = self._early[0]  # a run in this namespace ended before this node took part
+            if info.state == "complete":
+                self.finished = info.state
+            else:  # e.g. the bed stopped because this node appeared: say why, in one line
+                self._refuse(f"the run in namespace '{self.get_namespace()}' ended before this "
+                             f"node took part ({info.state}: {info.reason})")
         elif (problem := self.guard.readiness()) is not None or not self.missing_peers():
-            if problem:  # refused: one line, and the runner hears it on the latched info
-                print(f"{self.get_name()}: error: refusing to start: {problem}",
-                      file=sys.stderr, flush=True)
-                self.error = problem
-                return self._publish_info(w.LEVEL_ERROR, f"refusing to start: {problem}")
-            if problem is None:
+            if problem:
+                self._refuse(problem)
+            elif problem is None and self._early is None:
                 self._ready = True
                 self.guard.start()
                 self._publish_info(w.LEVEL_OK, STATE_READY)
                 self.get_logger().info(f"ready{self.ready_note}: all peers matched")
                 self._progress()
+
+    def _refuse(self, text: str) -> None:
+        """Do not start: one line on stderr, and the error on the latched info (the runner)."""
+        print(f"{self.get_name()}: error: refusing to start: {text}", file=sys.stderr, flush=True)
+        self.error = text
+        self._publish_info(w.LEVEL_ERROR, f"refusing to start: {text}")
 
     def _keep(self, stream: str, ns: int, msg: Any) -> None:
         """A subscription callback: buffer ``msg`` for step ``ns`` (unless that step is done)."""
@@ -136,12 +147,16 @@ class LockstepPeer(Node, ABC):
         self.get_logger().error(text)
         self._publish_info(w.LEVEL_ERROR, text)
 
-    def linger(self, min_s: float = 1.0, timeout_s: float = 3.0) -> None:
-        """Before the process leaves on an error: give the latched info that says it at least
-        ``min_s`` (discovery of a runner that started with this node) and up to ``timeout_s`` of
-        wall time to reach every runner reader (matched and acknowledged), so that the runner
-        stops at once, naming the cause, instead of waiting for its watchdog."""
-        self.guard.linger()
+    def linger(self, failed: bool, min_s: float = 2.0, timeout_s: float = 4.0) -> None:
+        """Before the process leaves: stay while a second bed is on the graph (its nodes must see
+        this one, :meth:`GraphGuard.linger <map_interfaces.graph_guard.GraphGuard.linger>`);
+        after an error (``failed``), give the latched info that says it at least ``min_s``
+        (discovery of a runner that started with this node) and up to ``timeout_s`` of wall
+        time to reach every runner reader (matched and acknowledged), so that the runner stops
+        at once, naming the cause, instead of waiting for its watchdog."""
+        self.guard.linger(min_s=0.0 if self.finished == "complete" and not failed else SETTLE_S)
+        if not failed:
+            return
         now = time.monotonic()
         least, end = now + min_s, now + timeout_s
         while (now < least or not writer_matched(self, self.pub_info, self.info_topic,
@@ -157,4 +172,9 @@ class LockstepPeer(Node, ABC):
             kind.value, ALARM_PRIORITY[kind].value, ns * 1e-9, self.get_name(), text)))
 
     def _on_runner_info(self, _ns: int, info: RunnerInfo) -> None:
-        self.finished = self.finished or w.final_state_of(info)
+        if (state := w.final_state_of(info)) is None:
+            return
+        if self._ready:
+            self.finished = self.finished or state
+        else:  # judged after SETTLE_S (poll): a second bed may show on the graph later
+            self._early = self._early or (info, time.monotonic())

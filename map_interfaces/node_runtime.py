@@ -35,6 +35,9 @@ class LockstepNode(Protocol):
 
     def poll(self) -> None: ...
 
+    def linger(self, failed: bool) -> None:
+        """Called before the node leaves (``failed``: on its error)."""
+
 
 def teardown(executor: Any, node: Any) -> None:
     """Shut down an executor, destroy a node and rclpy, ignoring a second Ctrl-C / SIGTERM
@@ -52,16 +55,18 @@ def teardown(executor: Any, node: Any) -> None:
 
 
 def spin_until_done(node: Any, executor: Any) -> int:
-    """The default body: ``spin_once`` and ``node.poll()`` until the node is done."""
+    """The default body: ``spin_once`` and ``node.poll()`` until the node is done
+    (``node.linger`` before it leaves)."""
     import rclpy
 
     while rclpy.ok():
         executor.spin_once(timeout_sec=0.1)
         node.poll()
         if node.error is not None:
-            getattr(node, "linger", lambda: None)()  # a lockstep peer says it first
+            node.linger(failed=True)
             return 1
         if node.finished is not None and node.exit_on_complete:
+            node.linger(failed=False)
             return 0
     return 0
 

@@ -51,6 +51,7 @@ from map_interfaces.messages import (
     ESTIMATE_NAMES,
     FINAL_STATES,
     INFUSION_NAMES,
+    OPERATOR_KEYS,
     RESENT_PREFIX,
     SCHEDULING_NAMES,
     STEP_NAMES,
@@ -625,8 +626,9 @@ def receive(topic: str, msg: Any, *, max_rate_ml_per_h: float = math.inf) -> Any
     :data:`MAX_VECTOR` or miss a name of the topic, a DiagnosticArray with no status or more
     than :data:`MAX_STATUSES` / :data:`MAX_VALUES`, a text that does not read as its field, a
     step index that is not a whole number, an unknown controller mode, an info without a state,
-    a pump report whose rates are not in [0, ``max_rate_ml_per_h``]. NaN and infinite *values*
-    pass where a bed can send them (a NaN MAP sample is the monitor's; the supervisor judges it).
+    a pump report whose rates are not in [0, ``max_rate_ml_per_h``], an operator request that is
+    not ``manual`` with a finite rate, ``auto`` or ``stop``. NaN and infinite *values* pass where
+    a bed can send them (a NaN MAP sample is the monitor's; the supervisor judges it).
     """
     stamp = msg.header.stamp if hasattr(msg, "header") else getattr(msg, "clock", None)
     if stamp is not None and not (stamp.sec >= 0 and stamp.nanosec < 1_000_000_000):
@@ -642,6 +644,8 @@ def receive(topic: str, msg: Any, *, max_rate_ml_per_h: float = math.inf) -> Any
     if topic == names.CONTROLLER_STATUS_TOPIC and value.mode not in _MODES:
         raise MalformedMessageError(f"ControllerStatus.mode: must be one of "
                                     f"{', '.join(sorted(_MODES))}, got {shown(value.mode)}")
+    if topic == names.OPERATOR_TOPIC:
+        _check_operator(value)
     if topic in _STATEFUL and not value.state:
         raise MalformedMessageError(f"{type(value).__name__}.state: missing")
     if topic == names.PUMP_STATUS_TOPIC:
@@ -651,6 +655,20 @@ def receive(topic: str, msg: Any, *, max_rate_ml_per_h: float = math.inf) -> Any
                 raise MalformedMessageError(f"PumpStatus.{key}: must be in [0, "
                                             f"{max_rate_ml_per_h:g}] ml/h, got {rate!r}")
     return value
+
+
+def _check_operator(request: OperatorRequest) -> None:
+    if request.key not in OPERATOR_KEYS:
+        raise MalformedMessageError(f"KeyValue.key: must be one of {', '.join(OPERATOR_KEYS)}, "
+                                    f"got {shown(request.key)}")
+    if request.key == "manual":
+        try:
+            rate = float(request.value)
+        except ValueError:
+            rate = math.nan
+        if not math.isfinite(rate):
+            raise MalformedMessageError(f"KeyValue.value: a manual rate must be a finite number "
+                                        f"[ml/h], got {shown(request.value)}")
 
 
 def _check_vector(msg: JointState, required: Sequence[str]) -> None:

@@ -63,6 +63,9 @@ class FaultAgent(Node):
     def poll(self) -> None:
         return None
 
+    def linger(self, failed: bool) -> None:
+        return None
+
     def _event(self, text: str) -> None:
         self.get_logger().warn(text)
         if self.events_file:

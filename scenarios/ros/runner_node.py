@@ -29,6 +29,7 @@ from sensor_msgs.msg import JointState
 
 from map_interfaces import names as n
 from map_interfaces import wire as w
+from map_interfaces.graph_guard import SETTLE_S
 from map_interfaces.messages import STATE_WAITING, RunnerInfo, StepCommand
 from map_interfaces.node_runtime import missing_publishers, missing_writers, run_node
 from map_interfaces.params import RUNNER_PARAMS, declare, declare_scenario
@@ -175,7 +176,7 @@ class RunnerNode(Node):
         except RunFailed as exc:
             print(f"{n.RUNNER_NODE}: error: {exc}", file=sys.stderr, flush=True)
             self.finish(executor, False, f"error: {exc}" if self.writer else f"{BEFORE_START}{exc}")
-            self.guard.linger()
+            self.guard.linger(min_s=SETTLE_S)
             return 1
         self.finish(executor, True, "complete")
         log.info(f"complete: {scenario.n_steps} steps, {scenario.duration_s:g} s sim in {wall:.2f} s wall "
