@@ -11,9 +11,10 @@ domain. rclpy gives no per-message publisher id, so the guard judges publishers 
   refuses to start with one line naming the duplicate, the topic and the fix;
 - **during the run** (:meth:`GraphGuard.poll`, at most every :data:`CHECK_PERIOD_S` of wall
   time): a *new* node of a bed name (more than at readiness) or a new foreign publisher: the run
-  stops. A new ``lpv_controller_node`` while the controller is silent (``restarting()``) is its
-  restart, not a second bed: a killed process stays on the graph of the nodes that knew it until
-  its DDS lease ends (~20 s), and a restarted one joins it there;
+  stops. A new ``lpv_controller_node`` within :data:`RESTART_WINDOW_S` of a step without a
+  controller command (:meth:`GraphGuard.controller_silent`) is its restart, not a second bed: a
+  killed process stays on the graph of the nodes that knew it until its DDS lease ends (~20 s),
+  and a restarted one joins it there (named on the graph up to ~2 s after it first answers);
 - **every message** goes through :func:`map_interfaces.wire.receive` (:meth:`GraphGuard.door`):
   a malformed one is dropped, counted per topic, and alarmed once per topic, naming the topic and
   its publishers. ``/clock`` too, before rclpy's time source reads it (:func:`guard_clock`).
@@ -50,6 +51,9 @@ SETTLE_S = 2.0
 #: the other bed's nodes may check the graph seconds after this one saw them appear (their
 #: start-up), and they must see this bed to refuse.
 LINGER_S = 5.0
+#: Wall time after a step without a controller command during which a new controller node is
+#: taken as the controller's restart: its start-up, and DDS naming it after it first answers.
+RESTART_WINDOW_S = 5.0
 #: The fix every second-bed or foreign-publisher message ends with.
 FIX = "give each bed its own namespace (-r __ns:=/bed2) or ROS domain (ROS_DOMAIN_ID)"
 
@@ -73,16 +77,16 @@ class Endpoint(NamedTuple):
 class GraphGuard:
     """The checks of one node (see the module docstring).
 
-    ``alarm(kind, text)`` publishes an alarm; ``restarting()`` says the controller is silent (a
-    new controller is then its restart); ``commander`` is the node that commands the pump.
+    ``alarm(kind, text)`` publishes an alarm; ``max_rate_ml_per_h`` bounds the pump's reported
+    rates at the door. The node calls :meth:`controller_silent` for each step that went on
+    without a controller command.
     """
 
     def __init__(self, node: Any, alarm: Callable[[BedAlarmKind, str], None], *,
-                 restarting: Callable[[], bool] = lambda: False,
                  max_rate_ml_per_h: float = math.inf) -> None:
         self.node = node
         self.alarm = alarm
-        self.restarting = restarting
+        self._silent_at = -math.inf
         self.max_rate_ml_per_h = max_rate_ml_per_h
         self.topics: list[str] = []  # control-plane topics judged for foreign publishers
         #: Malformed messages received, by resolved topic.
@@ -92,6 +96,10 @@ class GraphGuard:
         self._nameless: dict[str, float] = {}  # endpoint GID -> wall time first seen nameless
         self._unsettled = False
         self._next_s = 0.0
+
+    def controller_silent(self) -> None:
+        """A step went on without a controller command: a new controller may be its restart."""
+        self._silent_at = time.monotonic()
 
     # --- what is watched --------------------------------------------------------------
     def watch(self, topic: str) -> None:
@@ -182,9 +190,11 @@ class GraphGuard:
         assert self.baseline is not None
         for name, count in self.instances().items():
             base = self.baseline[name]
-            if count > base and name == n.CONTROLLER_NODE and self.restarting():
+            restart = time.monotonic() - self._silent_at < RESTART_WINDOW_S
+            if count > base and name == n.CONTROLLER_NODE and restart:
                 self.node.get_logger().warn(
-                    f"a new {name} while the controller is silent: taken as its restart")
+                    f"a new {name} within {RESTART_WINDOW_S:g} s of a step without a command: "
+                    "taken as its restart")
                 self.baseline[name] = count
             elif count > base:
                 return self._second_bed(name, f"a new node joined the run: {count} nodes named")

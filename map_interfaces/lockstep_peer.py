@@ -68,9 +68,7 @@ class LockstepPeer(Node, ABC):
         self.error: str | None = None
         self._ready = False
         self._early: tuple[RunnerInfo, float] | None = None  # a run's end seen before ready
-        #: The last pump decision had no controller command (a new controller is its restart).
-        self.controller_silent = False
-        self.guard = GraphGuard(self, self._alarm, restarting=lambda: self.controller_silent,
+        self.guard = GraphGuard(self, self._alarm,
                                 max_rate_ml_per_h=self.scenario.pump.max_rate_ml_per_h)
         guard_clock(self, self.guard)
         self.info_topic = info_topic

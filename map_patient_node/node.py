@@ -175,7 +175,8 @@ class PatientNode(LockstepPeer):
         self._reject_unverified(ns, t_s)
         self._check_commanders(t_s)
         decision = self.pump.step(t_s, command)
-        self.controller_silent = command is None
+        if command is None:  # a new controller node soon is its restart, not a second bed
+            self.guard.controller_silent()
         delivered = deliver(self.patient, self.scenario, t_s, decision.rate_ml_per_h, self.faults)
         self.pub_pump.publish(w.encode_pump_status(ns, PumpStatus(
             decision.state.value, decision.commanded_ml_per_h, decision.rate_ml_per_h,

@@ -93,7 +93,8 @@ class EstimatorNode(LockstepPeer):
         sample = self.buffer.pop("map", ns)
         pump = self.buffer.pop("pump", ns - self.h_ns) if self.n_done > 0 else None
         rate = None if pump is None else pump.delivered_ml_per_h
-        self.controller_silent = pump is not None and not math.isfinite(pump.commanded_ml_per_h)
+        if pump is not None and not math.isfinite(pump.commanded_ml_per_h):
+            self.guard.controller_silent()  # a new controller node soon is its restart
         estimate = self.estimator.update(self.k * self.h_s, sample.map_mmhg, rate,
                                          stamp_to_s(sample.stamp_ns, self.h_s, self.h_ns))
         self.pub_estimate.publish(w.encode_estimate(ns, estimate))

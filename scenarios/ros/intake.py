@@ -44,8 +44,7 @@ class RunnerIntake:
         self.errors: dict[str, str] = {}  # the first error each node reported
         self.problem: str | None = None  # an answer no node of this bed sends
         self.peer_malformed: dict[str, dict[str, int]] = {}  # from their per-step statuses
-        self.silent = False  # the last step went on without the controller (a restart may come)
-        self.guard = GraphGuard(node, self._alarm, restarting=lambda: self.silent,
+        self.guard = GraphGuard(node, self._alarm,
                                 max_rate_ml_per_h=scenario.pump.max_rate_ml_per_h)
         for topic in n.PUBLISHER_OF:
             self.guard.watch(topic)

@@ -140,7 +140,8 @@ class RunnerNode(Node):
                 executor, self.answers, k, h, cfg, check=self._check_node_errors,
                 on_timeout=functools.partial(self._command_timeout, ns, k),
                 publishers=lambda t: self.count_publishers(self.resolve_topic_name(t)))
-            self.intake.silent = timed_out
+            if timed_out:  # a new controller node soon is its restart, not a second bed
+                self.guard.controller_silent()
             record = self.answers.record(ns, reference, timed_out)
             self.writer.add(record)
             self.live.add(record)  # the live view's derived channels (a no-op when it is off)
