@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import os
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -39,3 +42,21 @@ def test_grid_path(tmp_path: Path) -> Path:
     path = tmp_path / "test_grid.json"
     save_gain_grid(pi_equivalent_grid(), path)
     return path
+
+
+@pytest.fixture
+def context() -> Iterator[Any]:
+    """An rclpy context on a reserved ROS domain (localhost discovery): nodes in one process."""
+    import rclpy
+    from rclpy.context import Context
+
+    from scenarios.ros.processes import DomainLock, clean_fastdds_shm
+
+    lock = DomainLock()
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=lock.domain_id)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+    clean_fastdds_shm()
+    lock.release()

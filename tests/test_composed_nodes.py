@@ -6,9 +6,7 @@ the rows equal the in-process loop's; and the skeleton they share
 
 from __future__ import annotations
 
-import os
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -26,23 +24,6 @@ SCENARIO = {"schema_version": 1, "name": "composed", "duration_s": 60.0, "seed":
             "reference": [{"t_s": 0, "map_mmhg": 70}, {"t_s": 5, "map_mmhg": 80}],
             "disturbances": [{"shape": "step", "start_s": 30, "amplitude_mmhg": -3}],
             "noise": {"intensity_mmhg2_s": 1e-3}, "controllers": ["pi"]}
-
-
-@pytest.fixture
-def context() -> Iterator[Any]:
-    import rclpy
-    from rclpy.context import Context
-
-    from scenarios.ros.processes import DomainLock, clean_fastdds_shm
-
-    lock = DomainLock()
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    ctx = Context()
-    rclpy.init(context=ctx, domain_id=lock.domain_id)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-    clean_fastdds_shm()
-    lock.release()
 
 
 class StubRunner:
