@@ -145,7 +145,7 @@ def _estimator_state(scenario: Scenario, n: int) -> tuple[bool, list[np.ndarray]
                   np.zeros(1, dtype=np.int64), np.zeros(1), np.zeros(1), np.zeros((1, 1))]
         return False, dummy + shared
     state = [e._z, e._P, e._w, e._buf, e._sf, e._si, e._out]
-    tiled = [np.ascontiguousarray(np.broadcast_to(a, (n, *a.shape))) for a in state]
+    tiled = [np.repeat(a[np.newaxis], n, axis=0) for a in state]  # copies (writable for n = 1)
     shared = [e._cf, e._ci, e._f, e._idx, e._var_cap, e._grid, e._ws.copy()]
     return True, tiled + shared
 

@@ -57,6 +57,14 @@ def test_batched_rows_equal_the_per_run_engine(name: str, source: str) -> None:
     assert bad == []
 
 
+@pytest.mark.parametrize("source", ["oracle", "estimator"])
+def test_a_batch_of_one_patient(source: str) -> None:
+    """One patient: the tiled state arrays are still the batch's own (writable) copies."""
+    base = load_scenario("paper_disturbance_noise").with_overrides(
+        duration_s=120.0, scheduling={"source": source})
+    assert [d for law in ("pi", "lpv-imc") for d in _differences(base, law, [4])] == []
+
+
 def _stressed(source: str = "oracle") -> Scenario:
     """paper_tracking with heavy noise and tight safety settings: spikes, implausible samples,
     stale data, fallback (hold, then the safe rate) and recovery with the laws' resync."""
