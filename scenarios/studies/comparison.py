@@ -72,6 +72,9 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "disturbance-estimator": ("paper_disturbance_noise", {"scheduling": {"source": "estimator"}}),
 }
 TRAINING_VARIANTS = ("tracking", "disturbance", "underestimate")
+#: a patient whose scheduled K was off by more than this in 10 % of the run (``est_K_err_p90_pct``)
+#: was scheduled on a wrong estimate (the report counts them on the estimator variants)
+K_ESTIMATE_OFF_PCT = 40.0
 NOMINAL = ("tracking", "disturbance")
 ROBUSTNESS = ("underestimate", "K0.7", "K1.4", "tracking-estimator")
 
@@ -242,6 +245,9 @@ def quantiles(df: pd.DataFrame) -> dict[str, float]:
         out[f"{v}_drug_total_ml"] = float(g["total_drug_ml"].sum())
         out[f"{v}_unreachable_patients"] = float((g["unreachable_steps"] > 0).sum())
         out[f"{v}_incomplete_runs"] = float((~g["complete"].astype(bool)).sum())
+        if "est_K_err_p90_pct" in g:
+            out[f"{v}_K_estimate_off_patients"] = float((g["est_K_err_p90_pct"]
+                                                         > K_ESTIMATE_OFF_PCT).sum())
     return out
 
 

@@ -20,6 +20,8 @@ from scenarios.engine.formatting import interval, md_table, percent, sig  # noqa
 from scenarios.engine.plots import COLORS  # noqa: E402
 from scenarios.studies.comparison import (  # noqa: E402
     CHALLENGER,
+    CLASSICAL,
+    K_ESTIMATE_OFF_PCT,
     NOMINAL,
     ROBUSTNESS,
     WIN_TARGET,
@@ -28,6 +30,7 @@ from scenarios.studies.comparison import (  # noqa: E402
 )
 
 FRONTS_FIGURE = "comparison_fronts.png"
+ESTIMATOR_VARIANTS = ("tracking-estimator", "disturbance-estimator")
 VARIANT_TEXT = {
     "tracking": "paper_tracking", "disturbance": "paper_disturbance_noise",
     "underestimate": "delay under-estimated 2x (paper_delay_underestimate)",
@@ -113,11 +116,15 @@ def _report_table(res: StudyResult, seed: int) -> list[str]:
                   for v in ROBUSTNESS]
         cells.append(", ".join(f"{int(q[f'{v}_unreachable_patients'])}" for v in ("tracking",
                                                                                "underestimate")))
+        cells.append(", ".join(f"{int(q.get(f'{v}_K_estimate_off_patients', 0))}"
+                               for v in ESTIMATOR_VARIANTS))
         rows.append(cells)
     return md_table(["law", "IAE tracking", "IAE disturbance", "IAE tracking (est.)",
                      "IAE disturbance (est.)",
                      *[f"{v}: p90 overshoot [%] / IAE" for v in ROBUSTNESS],
-                     "unreachable patients (tracking, 2x)"], rows)
+                     "unreachable patients (tracking, 2x)",
+                     f"K estimate off > {K_ESTIMATE_OFF_PCT:g} % (patients; tracking, "
+                     "disturbance, est.)"], rows)
 
 
 def _verdict_table(res: StudyResult, seed: int) -> list[str]:
@@ -132,6 +139,44 @@ def _verdict_table(res: StudyResult, seed: int) -> list[str]:
                      "**holds**" if w["holds"] else "**lost**"])
     return md_table(["pair", "scenario", "LPV lower IAE in [95 % Wilson]", "median IAE",
                      f"criterion (>= {WIN_TARGET:.0%} and lower median)"], rows)
+
+
+def _verdict(res: StudyResult, ok_all: bool) -> list[str]:
+    """Which pairings hold, which are lost, and what the tables say about the losses."""
+    if ok_all:
+        return ["Every pairing holds on both reporting seeds."]
+    lost = [w for w in res.verdicts if not w["holds"]]
+    out = [f"{len(res.verdicts) - len(lost)} of {len(res.verdicts)} pairings hold. Lost: "
+           + "; ".join(f"seed {w['seed']}, {display_name(CHALLENGER)} vs "
+                       f"{display_name(w['rival'])} on {VARIANT_TEXT[w['variant']]} "
+                       f"({percent(w['fraction'])} of patients, medians {sig(w['median_a'], 4)} "
+                       f"vs {sig(w['median_b'], 4)})" for w in lost) + "."]
+    lpv = f"{CHALLENGER} (selected)"
+    for variant in sorted({w["variant"] for w in lost if w["variant"] in ESTIMATOR_VARIANTS}):
+        counts = []
+        for seed in res.spec.reporting_seeds:
+            tables = res.reporting[seed]
+            cells = [f"{display_name(res.labels[label][0])} "
+                     f"{int(quantiles(tables[label]).get(f'{variant}_K_estimate_off_patients', 0))}"
+                     for label in (lpv, *(f"{c} (selected)" for c in CLASSICAL))
+                     if label in tables]
+            counts.append(f"seed {seed}: " + ", ".join(cells))
+        out += ["", f"On {VARIANT_TEXT[variant]}, patients whose scheduled K was off by more "
+                f"than {K_ESTIMATE_OFF_PCT:g} % in a tenth of the run, of "
+                f"{res.spec.report_patients}: " + "; ".join(counts) + ". The estimator is the "
+                "same for every law; what differs is the loop it sits in."]
+    k_rows = []
+    for seed in res.spec.reporting_seeds:
+        tables = res.reporting[seed]
+        for label in (lpv, *(f"{c} (selected)" for c in CLASSICAL)):
+            if label in tables:
+                q = quantiles(tables[label])
+                k_rows.append([str(seed), display_name(res.labels[label][0]),
+                               *(sig(q[f"{v}_overshoot_p90"], 3) for v in ("K0.7", "K1.4"))])
+    out += ["", "R names the delay mismatch only. Under a K mismatch (not in R), the 90th-"
+            "percentile overshoot [%]:", "",
+            *md_table(["seed", "law", "K told 0.7 x", "K told 1.4 x"], k_rows)]
+    return out
 
 
 def write_report(res: StudyResult, out_dir: str | Path, command: str) -> Path:
@@ -186,9 +231,7 @@ def write_report(res: StudyResult, out_dir: str | Path, command: str) -> Path:
                   "overshoot and the median IAE:", "", *_report_table(res, seed), "",
                   f"Item 5 ({display_name(CHALLENGER)} against the selected classical laws):",
                   "", *_verdict_table(res, seed), ""]
-    lines += ["## Verdict", "",
-              ("Every pairing holds on both reporting seeds." if ok_all else
-               "Not every pairing holds: see the tables above for the ones marked lost."), ""]
+    lines += ["## Verdict", "", *_verdict(res, ok_all), ""]
     path = out / "comparison.md"
     path.write_text("\n".join(lines), encoding="utf-8")
     return path
