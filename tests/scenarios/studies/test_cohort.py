@@ -277,7 +277,7 @@ def test_cli_cohort_writes_tables_plots_and_summary(tmp_path: Path, test_grid_pa
     iae = [p for p in summary["paired"] if p["metric"] == "iae_mmhg_s"]
     assert sorted((p["scenario"], p["controller"], p["baseline"]) for p in iae) == [
         (s, c, "pi") for s in ("paper_disturbance_noise", "paper_tracking")
-        for c in ("lpv", "lpv-2dof", "smith-pi")]
+        for c in sorted(set(DEFAULT_CONTROLLERS) - {"pi"})]
     for p in iae:  # the summary agrees with the table
         sub = df[df["scenario"] == p["scenario"]].set_index(["controller", "patient"])["iae_mmhg_s"]
         wins = sum(sub[p["controller"]][i] < sub["pi"][i] for i in (0, 1))
