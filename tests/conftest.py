@@ -60,3 +60,12 @@ def context() -> Iterator[Any]:
     rclpy.try_shutdown(context=ctx)
     clean_fastdds_shm()
     lock.release()
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Under pytest-xdist (``-n 2 --dist loadgroup``, the project's default) the tests that start
+    ROS 2 processes run on one worker, one after the other as without xdist, so that two beds
+    never compete for the cores a lockstep test times; the other tests share the other worker."""
+    for item in items:
+        if item.get_closest_marker("ros"):
+            item.add_marker(pytest.mark.xdist_group("ros"))

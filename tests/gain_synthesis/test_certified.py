@@ -64,6 +64,7 @@ def test_min_gamma_answer_that_passes_is_the_result() -> None:
     assert certify_band(BAND, r.values, POINT).gamma == r.gamma  # type: ignore[arg-type]
 
 
+@pytest.mark.slow
 def test_factor_policy_takes_the_first_factor_that_certifies() -> None:
     """Factors are tried smallest first; 0.5 x the solver's gamma is below the optimum (the
     max-margin problem has no positive margin there), 1.05 x certifies."""
@@ -78,6 +79,7 @@ def test_factor_policy_takes_the_first_factor_that_certifies() -> None:
     assert r.gamma >= 0.999 * g_solver  # not below the min-gamma optimum
 
 
+@pytest.mark.slow
 def test_bisection_and_bracket_policies() -> None:
     solver, checked = _solver(FallbackPolicy("b", bisection=(1.0, 1e4, 10)))
     r = solver.solve(POINT)
@@ -91,6 +93,7 @@ def test_bisection_and_bracket_policies() -> None:
     assert r.gamma <= math.sqrt(checked[0]) * (4.0 / 0.95) ** (1 / 128) * 1.001
 
 
+@pytest.mark.slow
 def test_no_fallback_returns_the_failing_check() -> None:
     solver, _ = _solver(NO_FALLBACK)
     r = solver.solve(POINT)
@@ -98,6 +101,7 @@ def test_no_fallback_returns_the_failing_check() -> None:
     assert r.certificate is not None and not r.certificate.ok and solver.n_solves == 1
 
 
+@pytest.mark.slow
 def test_a_solver_failure_gets_no_relative_fallback() -> None:
     """Without a min-gamma answer there is no solver gamma to scale: the factor policy stops."""
     solver = band_solver(BAND)

@@ -19,6 +19,7 @@ def _cfg(points: int = 1):  # noqa: ANN202
     return load_config().with_overrides(**{"grid_points.K": points, "grid_points.T": points})
 
 
+@pytest.mark.slow
 def test_problem_is_dpp_and_resolve_is_faster_than_compile() -> None:
     pr = GriddedProblem(_cfg(3).setup(Variant.RIGOROUS))
     assert pr.is_dpp()
@@ -31,6 +32,7 @@ def test_problem_is_dpp_and_resolve_is_faster_than_compile() -> None:
     assert again < first
 
 
+@pytest.mark.slow
 def test_paper_lambdas_are_not_certified_at_a_frozen_point() -> None:
     setup = _cfg(1).setup(Variant.PAPER)
     pr = GriddedProblem(setup)

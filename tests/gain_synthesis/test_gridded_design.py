@@ -20,6 +20,7 @@ def _cfg(points: int = 1):  # noqa: ANN202
     return load_config().with_overrides(**{"grid_points.K": points, "grid_points.T": points})
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("variant", [Variant.PAPER, Variant.RIGOROUS])
 def test_single_point_design_is_certified_and_consistent(variant: Variant) -> None:
     cfg = _cfg(1)
@@ -44,6 +45,7 @@ def test_single_point_design_is_certified_and_consistent(variant: Variant) -> No
         assert sampled_spectral_radius(gi, K, T, tau, 1.0, 50.0, 50.0) < 1.0
 
 
+@pytest.mark.slow
 def test_fixed_gamma_bisection_certifies_a_gamma_near_the_min_gamma_design() -> None:
     """The fallback path (max-margin problems at fixed gamma) finds a certified gamma that is
     above the physical lower bound and not far above the min-gamma design at the same lambdas."""

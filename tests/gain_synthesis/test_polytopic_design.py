@@ -41,6 +41,7 @@ def shipped_whole_box():  # noqa: ANN201
     return g, cfg, setup, reg, Ks, lam, res
 
 
+@pytest.mark.slow
 def test_shipped_whole_box_grid_is_constant_and_recorded(shipped_whole_box) -> None:  # noqa: ANN001
     g = shipped_whole_box[0]
     assert g.certificate == "whole-box" and g.verification["status"] == "certified"
@@ -66,6 +67,7 @@ def test_vertex_check_passes_and_interior_points_pass(shipped_whole_box) -> None
     assert lm <= lv + 1e-12
 
 
+@pytest.mark.slow
 def test_corrupted_gain_fails(shipped_whole_box) -> None:  # noqa: ANN001
     _g, _cfg, setup, reg, Ks, lam, res = shipped_whole_box
     bad = Ks.copy()
@@ -76,6 +78,7 @@ def test_corrupted_gain_fails(shipped_whole_box) -> None:  # noqa: ANN001
     assert r.values is None or not certify_on_vertices(setup, reg, r.values, *lam, gain_scaled=bad).ok
 
 
+@pytest.mark.slow
 def test_analyze_certifies_the_shipped_whole_box_grid_and_rejects_a_flipped_gain(
         tmp_path: Path) -> None:
     from dataclasses import replace

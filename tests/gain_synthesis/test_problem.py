@@ -39,6 +39,7 @@ def test_both_forms_are_dpp_in_both_modes(form: str) -> None:
         assert ("gamma2_scaled" in names) is fixed_gamma
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("form", ["gridded", "polytopic"])
 def test_fixed_gamma_margin_is_positive_above_and_not_below_the_physical_bound(form: str) -> None:
     """Max-margin mode: a positive margin at twice the min-gamma answer; none below the DC

@@ -73,6 +73,7 @@ def test_band_problem_is_dpp() -> None:
     assert BandProblem(BandSetup(_band())).is_dpp()
 
 
+@pytest.mark.slow
 def test_derived_k_box_and_rate_are_the_closed_forms() -> None:
     b = derive_bounds(u_max_ml_per_h=120.0)
     # K in [k0_min e^{-k1_max u_max}, k0_max], |dK/dt| <= k0_max (1 - e^{-k1_max u_max}) / a_k_min
@@ -189,6 +190,7 @@ def _certified_band(name: str, rec: dict) -> BandSpec:  # type: ignore[type-arg]
                     nu_tau=rec["nu_tau"], h_s=rec["h_s"], weights=Weights(**rec["weights"]))
 
 
+@pytest.mark.slow
 def test_shipped_certificates_recertify_at_their_recorded_point() -> None:
     """Each shipped gain, re-certified on its certificate's band at the recorded (lambda2,
     lambda3, kappa) alone (no search), gets the recorded gamma: the file's kappa is the one the

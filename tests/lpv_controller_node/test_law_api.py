@@ -76,6 +76,7 @@ def test_a_failing_law_in_simulate_keeps_the_rows_and_marks_incomplete(tmp_path:
     assert len((out / "timeseries.csv").read_text().splitlines()) == 1 + 120
 
 
+@pytest.mark.slow
 def test_describe_lists_the_parameters() -> None:
     info = describe("smith-pi")
     assert ("closed_loop_time_constant_s", "float", "35.0") in info.parameters

@@ -140,6 +140,7 @@ PROFILE = [(0.0, 60.0), (37.3, 120.0), (95.55, 0.0), (160.2, 80.0), (300.0, 30.0
     (PatientConfig(delay_scale=0.5, max_substep_s=0.1), 1e-6, math.inf),  # 1.1e-7
     (PatientConfig(tau_law_rate_unit="ml_per_h"), 1e-5, 0.05),  # 3.0e-6; t - tau(t) reverses
 ], ids=["nominal", "extreme", "saturating", "half_delay", "ml_per_h"])
+@pytest.mark.slow
 def test_laws_match_solve_ivp(cfg: PatientConfig, tol_mmhg: float,
                               ref_max_step_s: float) -> None:
     """x to the stated tolerance, K, T to 1e-7 and tau to 1e-6 relative, over a 900 s profile.

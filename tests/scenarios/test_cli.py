@@ -36,6 +36,7 @@ def test_simulate_writes_a_complete_folder(tmp_path: Path) -> None:
         assert key in metrics
 
 
+@pytest.mark.slow
 def test_report_overlays_runs(tmp_path: Path) -> None:
     dirs = []
     for kind in ("pi", "manual"):
@@ -59,6 +60,7 @@ def test_report_overlays_runs(tmp_path: Path) -> None:
          " {t_s: 10, map_mmhg: 80}]\n", "reference"),
     ],
 )
+@pytest.mark.slow
 def test_invalid_scenario_exits_non_zero_with_one_line(tmp_path: Path, content: str,
                                                        field: str) -> None:
     p = tmp_path / "bad.yaml"
@@ -71,6 +73,7 @@ def test_invalid_scenario_exits_non_zero_with_one_line(tmp_path: Path, content: 
     assert not (tmp_path / "o").exists()  # nothing half-started
 
 
+@pytest.mark.slow
 def test_interrupted_run_leaves_an_incomplete_folder(tmp_path: Path) -> None:
     out = tmp_path / "run"
     proc = subprocess.Popen([sys.executable, "-m", "scenarios.cli", "simulate", "paper_tracking",

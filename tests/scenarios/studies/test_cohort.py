@@ -166,6 +166,7 @@ def test_cohort_spec_rejects_bad_input(kwargs: dict[str, object], field: str) ->
 
 # --- runs, resume, Dask ----------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_resume_executes_only_unfinished_tasks(tmp_path: Path, test_grid: GainGrid) -> None:
     spec = _spec(3)
     out = tmp_path / "c"
@@ -195,6 +196,7 @@ def test_resume_executes_only_unfinished_tasks(tmp_path: Path, test_grid: GainGr
     assert sorted(third.table["patient"].unique()) == [0, 1, 2]
 
 
+@pytest.mark.slow
 def test_two_dask_workers_give_identical_tables(tmp_path: Path, test_grid: GainGrid) -> None:
     spec = CohortSpec(n_patients=3, seed=3, duration_s=SHORT,  # the three paper scenarios
                       controllers=("lpv", "pi"))
@@ -212,6 +214,7 @@ def test_two_dask_workers_give_identical_tables(tmp_path: Path, test_grid: GainG
     assert len(a) == 18 and set(a["controller"]) == {"lpv", "pi"}
 
 
+@pytest.mark.slow
 def test_user_law_cohort_on_two_workers_equals_one(tmp_path: Path) -> None:
     """A law from a file, with a parameter, on a 2-worker Dask cluster: the workers import it
     by its spec, and the table equals the 1-worker one (and the in-process one)."""
@@ -257,6 +260,7 @@ def test_cli_rejects_bad_input(capsys: pytest.CaptureFixture[str], tmp_path: Pat
     assert "'nope'" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_cli_cohort_writes_tables_plots_and_summary(tmp_path: Path, test_grid_path: Path) -> None:
     out = tmp_path / "cohort"
     args = _parser().parse_args([

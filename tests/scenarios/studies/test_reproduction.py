@@ -54,6 +54,7 @@ def test_design_rows_compare_gamma_with_table_ii(test_grid: GainGrid) -> None:
     assert rows["lambda2"][1] == "same as Table II" and rows["lambda3"][1] == "differs from Table II"
 
 
+@pytest.mark.slow
 def test_reproduce_writes_the_document_and_its_figures(tmp_path: Path, test_grid_path: Path) -> None:
     result = reproduce(tmp_path / "docs", gain_grid_path=test_grid_path, duration_s=900.0,
                        cohort_patients=0, progress=False)

@@ -49,6 +49,7 @@ def _max_relative_difference(a: pd.DataFrame, b: pd.DataFrame) -> dict[str, floa
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("source", ["oracle", "estimator"])
 def test_trial_metrics_equal_the_per_run_engine(tmp_path: Path, source: str) -> None:
     """Every per-patient metric of every built-in law, 3 scenarios, to 1e-9 relative."""
@@ -200,6 +201,7 @@ def test_api_trial_returns_the_tables(tmp_path: Path) -> None:
         result.series("paper_tracking", "pi", 0)
 
 
+@pytest.mark.slow
 def test_cli_trial_writes_tables_figures_and_summary(tmp_path: Path) -> None:
     proc = subprocess.run([sys.executable, "-m", "scenarios.cli", "trial", "paper_tracking",
                            "--patients", "2", "--duration-s", "120", "--controllers", "pi,lpv",
