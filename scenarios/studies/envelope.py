@@ -1,12 +1,13 @@
 """The design envelope a cohort is checked against: the design box and the rate bounds.
 
-The box comes from the gain grid's axes, the rate bounds from its ``design`` dict (DESIGN.md
-section 4 defaults where a grid does not state them); :func:`exposure_flags` says which
+The box comes from the gain grid's axes, the rate bounds from its ``design`` dict (the paper's
+synthesis config, ``gain_synthesis/configs/default.yaml``, where a grid does not state them); :func:`exposure_flags` says which
 assumptions one run's scheduling trajectory violates.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -14,8 +15,17 @@ from typing import Any
 
 from lpv_controller_node.gain_grid import GainGrid
 
-#: DESIGN.md section 4 defaults, used when the gain grid's ``design`` dict does not state them.
-DEFAULT_RATE_BOUNDS = {"dK_dt": 2.0e-4, "dT_dt": 0.06, "dtau_dt": 0.5}
+
+@functools.cache
+def paper_design() -> tuple[tuple[tuple[float, float], ...], dict[str, float]]:
+    """The box and the rate bounds of the paper's synthesis config (DESIGN.md section 4), used
+    where a gain grid does not state them: one source, ``gain_synthesis/configs/default.yaml``."""
+    from gain_synthesis.config import load_config
+
+    config = load_config()
+    r = config.model.rate_bounds
+    return config.box, {"dK_dt": r.K_mmhg_h_per_ml_per_s, "dT_dt": r.T_s_per_s,
+                        "dtau_dt": r.tau_s_per_s}
 #: Keys searched (dotted paths into ``design``, case-insensitive) for each design quantity.
 DESIGN_KEYS: dict[str, tuple[str, ...]] = {
     "dK_dt": ("rate_bounds.K_mmhg_h_per_ml_per_s", "rate_bounds.dK_dt_mmhg_h_per_ml_per_s",
@@ -70,21 +80,21 @@ def design_value(design: Mapping[str, Any], quantity: str) -> tuple[Any, str] | 
 
 
 def design_envelope(grid: GainGrid | None) -> DesignEnvelope:
-    """Design box from the grid axes, rate bounds from ``grid.design`` (DESIGN.md defaults if absent)."""
+    """Design box from the grid axes, rate bounds from ``grid.design`` (the paper's synthesis config if absent)."""
     sources: dict[str, str] = {}
     if grid is None:
-        box = ((0.2, 0.8), (100.0, 400.0), (0.0, 70.0))
-        sources["box"] = "DESIGN.md default (no gain grid)"
+        box = paper_design()[0]
+        sources["box"] = "the paper's synthesis config (no gain grid)"
     else:
         box = tuple(grid.box)  # type: ignore[assignment]
         sources["box"] = "gain-grid axes"
     rates: dict[str, float] = {}
-    for q, default in DEFAULT_RATE_BOUNDS.items():
+    for q, default in paper_design()[1].items():
         hit = design_value(grid.design, q) if grid is not None else None
         if hit is not None and isinstance(hit[0], int | float) and math.isfinite(hit[0]):
             rates[q], sources[q] = abs(float(hit[0])), f"gain-grid design.{hit[1]}"
         else:
-            rates[q], sources[q] = default, "DESIGN.md default (absent from the gain grid)"
+            rates[q], sources[q] = default, "the paper's synthesis config (absent from the gain grid)"
     return DesignEnvelope(box[0], box[1], box[2], rates["dK_dt"], rates["dT_dt"], rates["dtau_dt"],
                           sources)
 

@@ -124,7 +124,7 @@ def test_oscillation_crossings_equals_the_sample_by_sample_definition() -> None:
 def test_design_envelope_reads_the_grid_and_falls_back_to_defaults(test_grid: GainGrid) -> None:
     env = design_envelope(test_grid)
     assert env.K_range_mmhg_h_per_ml == (0.2, 0.8) and env.T_range_s == (100.0, 400.0)
-    assert env.max_dK_dt_mmhg_h_per_ml_per_s == 2e-4 and "default" in env.sources["dK_dt"]
+    assert env.max_dK_dt_mmhg_h_per_ml_per_s == 2e-4 and "synthesis config" in env.sources["dK_dt"]
     grid = GainGrid(test_grid.K_axis_mmhg_h_per_ml, test_grid.T_axis_s, test_grid.tau_axis_s,
                     test_grid.gains, design={"rate_bounds": {"K": 5e-4, "T": 0.1}})
     env = design_envelope(grid)
