@@ -1,8 +1,8 @@
 """The design envelope a cohort is checked against: the design box and the rate bounds.
 
 The box comes from the gain grid's axes, the rate bounds from its ``design`` dict (the paper's
-synthesis config, ``gain_synthesis/configs/default.yaml``, where a grid does not state them); :func:`exposure_flags` says which
-assumptions one run's scheduling trajectory violates.
+synthesis config, ``gain_synthesis/configs/default.yaml``, where a grid does not state them);
+:func:`exposure_flags` says which assumptions one run's scheduling trajectory violates.
 """
 
 from __future__ import annotations
@@ -80,7 +80,7 @@ def design_value(design: Mapping[str, Any], quantity: str) -> tuple[Any, str] | 
 
 
 def design_envelope(grid: GainGrid | None) -> DesignEnvelope:
-    """Design box from the grid axes, rate bounds from ``grid.design`` (the paper's synthesis config if absent)."""
+    """Design box from the grid axes, rate bounds from ``grid.design`` (else :func:`paper_design`)."""
     sources: dict[str, str] = {}
     if grid is None:
         box = paper_design()[0]
