@@ -22,7 +22,7 @@ from lpv_controller_node.registry import slug
 from map_interfaces.scenario import Scenario, load_scenario, shipped_scenario_dirs
 from map_interfaces.values import NO_COMMAND, NOT_SAMPLE_REJECTIONS
 from scenarios.engine.closed_loop import StepRecord, simulate
-from scenarios.engine.formatting import fixed, md_table
+from scenarios.engine.formatting import fixed, jsonable, md_table
 from scenarios.engine.law_options import with_law_params
 
 FAULT_DIR = shipped_scenario_dirs()[1]
@@ -288,8 +288,9 @@ def run_fault_table(out_dir: str | Path, *, gain_grid: GainGrid | None = None,
                 continue
             res = simulate(scenario, kind, gain_grid=gain_grid)
             outcomes.append(evaluate(scenario, kind, res.records))
-    (out / "fault_table.json").write_text(json.dumps(
-        [{**asdict(o), "passed": o.passed} for o in outcomes], indent=2) + "\n")
+    (out / "fault_table.json").write_text(json.dumps(  # NaN (not measured) as null: valid JSON
+        jsonable([{**asdict(o), "passed": o.passed} for o in outcomes]), indent=2,
+        allow_nan=False) + "\n")
     (out / "fault_table.md").write_text(render_markdown(outcomes))
     return outcomes
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from pathlib import Path
 
@@ -92,4 +93,6 @@ def test_fault_table_is_generated(tmp_path: Path) -> None:
     md = (tmp_path / "fault_table.md").read_text()
     assert "fault_spike" in md and "fault_nan_burst" in md and "FAIL" not in md
     assert all(o.samples_lost == 0 for o in outcomes)
-    assert (tmp_path / "fault_table.json").exists()
+    rows = json.loads((tmp_path / "fault_table.json").read_text(),  # strict JSON: no NaN
+                      parse_constant=lambda c: pytest.fail(f"fault_table.json holds {c}"))
+    assert [r["scenario"] for r in rows] == [o.scenario for o in outcomes]
