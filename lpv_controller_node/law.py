@@ -24,7 +24,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-from map_interfaces.bounds import MAX_RATE_ML_PER_H
+from map_interfaces.bounds import BASELINE_MAP_MMHG, MAX_RATE_ML_PER_H
 from map_interfaces.errors import ControlLawError, ControllerConfigError, check_number
 from map_interfaces.values import ControllerMode
 
@@ -84,7 +84,7 @@ class ControllerConfig:
     """
 
     sample_period_s: float = 1.0
-    baseline_map_mmhg: float = 70.0
+    baseline_map_mmhg: float = BASELINE_MAP_MMHG
     limits: PumpLimits = field(default_factory=PumpLimits)
     anti_windup: bool = True
 

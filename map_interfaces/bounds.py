@@ -27,6 +27,9 @@ import math
 
 from map_interfaces.paper import TABLE_I_RANGES
 
+#: MAP_b: the hypotensive patient's baseline MAP [mmHg] (**default**, DESIGN.md section 2, model
+#: (22)); the scenario's ``patient.baseline_map_mmhg`` overrides it.
+BASELINE_MAP_MMHG = 70.0
 #: u_max: the pump's upper rate limit [ml/h] (**default**, DESIGN.md section 5); the lower is 0.
 MAX_RATE_ML_PER_H = 120.0
 #: T0: offset of the T law (24b) [s] (**default**, DESIGN.md section 3; 0 is the printed law).

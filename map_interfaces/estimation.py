@@ -20,7 +20,14 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from map_interfaces.bounds import T0_S, T_RANGE_S, TAU_MAX_S, TAU_RANGE_S, K_range_mmhg_h_per_ml
+from map_interfaces.bounds import (
+    BASELINE_MAP_MMHG,
+    T0_S,
+    T_RANGE_S,
+    TAU_MAX_S,
+    TAU_RANGE_S,
+    K_range_mmhg_h_per_ml,
+)
 from map_interfaces.errors import EstimatorConfigError, check_number
 
 #: Fields a scenario sets elsewhere (``control_period_s``, ``patient.baseline_map_mmhg``).
@@ -94,7 +101,7 @@ class EstimatorConfig:
     """
 
     sample_period_s: float = 1.0
-    baseline_map_mmhg: float = 70.0
+    baseline_map_mmhg: float = BASELINE_MAP_MMHG
     prior_K_mmhg_h_per_ml: float = 0.55
     prior_K_sd_mmhg_h_per_ml: float = 0.26
     prior_T_s: float = T0_S

@@ -24,7 +24,7 @@ from typing import Annotated, Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from map_interfaces.bounds import MAX_RATE_ML_PER_H, T0_S, T_MAX_S, T_MIN_S, TAU_MAX_S
+from map_interfaces.bounds import BASELINE_MAP_MMHG, MAX_RATE_ML_PER_H, T0_S, T_MAX_S, T_MIN_S, TAU_MAX_S
 from map_interfaces.errors import EstimatorConfigError, ScenarioError
 from map_interfaces.estimation import EstimatorConfig
 from map_interfaces.paper import TABLE_I_NOMINAL
@@ -83,7 +83,8 @@ class PatientSpec(_Model):
     kind: Literal["fixed", "cohort"] = "fixed"
     coefficients: CoefficientsSpec = CoefficientsSpec()
     cohort_index: Annotated[int, Field(ge=0)] = 0
-    baseline_map_mmhg: Annotated[float, Field(gt=0, le=200, allow_inf_nan=False)] = 70.0
+    baseline_map_mmhg: Annotated[float, Field(gt=0, le=200, allow_inf_nan=False)] = \
+        BASELINE_MAP_MMHG
     T0_s: NonNeg = T0_S  # **default** offset of the T law (24b); 0 is the printed law
     T_min_s: Positive = T_MIN_S
     T_max_s: Positive = T_MAX_S
