@@ -20,7 +20,8 @@ paper scenarios x every built-in law (or ``--controllers``) on both engines (Das
 every per-patient metric between the engines and whether the bands and the sampled series are
 equal; exit status 0 when every metric agrees to 1e-9 relative.
 
-``--scale N``: ``map-testbed trial --patients N`` (3 paper scenarios x every built-in law, Dask,
+``--scale N``: ``map-testbed trial --patients N`` (3 paper scenarios x every built-in law or
+``--controllers``; issue 22's target is 5 laws: ``lpv,pi,manual,smith-pi,lpv-2dof``; Dask,
 ``--workers``) as a subprocess under ``/usr/bin/time -v``; prints its wall time, the peak RSS
 of the whole process tree (driver, scheduler, nannies, workers; sampled every 0.5 s) and the
 largest single process's (``/usr/bin/time``'s "Maximum resident set size").
@@ -180,12 +181,13 @@ def check(n: int, workers: int, laws: tuple[str, ...]) -> int:
     return 0 if passed else 1
 
 
-def scale(n: int, scheduling: str, out: str, workers: int) -> int:
+def scale(n: int, scheduling: str, out: str, workers: int, laws: tuple[str, ...]) -> int:
     import psutil
 
     print(_uptime())
     cmd = ["/usr/bin/time", "-v", sys.executable, "-m", "scenarios.cli", "trial", "--patients",
-           str(n), "--scheduling", scheduling, "--out", out, "--workers", str(workers), "--quiet"]
+           str(n), "--scheduling", scheduling, "--out", out, "--workers", str(workers), "--quiet",
+           "--controllers", ",".join(laws)]
     w = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             cwd=Path(__file__).resolve().parents[1])
@@ -207,14 +209,14 @@ def scale(n: int, scheduling: str, out: str, workers: int) -> int:
                if "Elapsed (wall clock)" in line]
     cpu = sum(float(line.split(":")[1]) for line in stderr.splitlines()
               if line.strip().startswith(("User time (seconds)", "System time (seconds)")))
-    runs = len(DEFAULT_SCENARIOS) * len(LAWS)  # the trial's default: every built-in law
+    runs = len(DEFAULT_SCENARIOS) * len(laws)
     steps = n * runs * 3600
     print(f"trial of {n} patients on the {scheduling}, {workers} workers: exit {proc.returncode}, "
           f"{wall:.0f} s wall ({elapsed[0] if elapsed else '?'}), peak RSS of the process tree "
           f"{peak / 2**30:.2f} GiB, largest process {int(max_rss[0]) / 2**20 if max_rss else 0:.2f}"
           f" GiB (/usr/bin/time -v); core time {cpu:.0f} s (user + system, every process), "
           f"{cpu / steps * 1e6:.2f} us per patient-step over {steps:,} ({len(DEFAULT_SCENARIOS)} x "
-          f"{len(LAWS)} runs of 3600 s)")
+          f"{len(laws)} runs of 3600 s)")
     if proc.returncode:
         print(stderr[-3000:], file=sys.stderr)
     print(_uptime())
@@ -240,7 +242,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     laws = tuple(c.strip() for c in args.controllers.split(",") if c.strip())
     if args.scale:
-        return scale(args.scale, args.scheduling, args.out, args.workers)
+        return scale(args.scale, args.scheduling, args.out, args.workers, laws)
     if args.check:
         return check(args.patients or 100, args.workers, laws)
     n = args.patients or 200
