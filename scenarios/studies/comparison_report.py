@@ -162,7 +162,8 @@ def _verdict(res: StudyResult, ok_all: bool) -> list[str]:
                      if label in tables]
             counts.append(f"seed {seed}: " + ", ".join(cells))
         out += ["", f"On {VARIANT_TEXT[variant]}, patients whose scheduled K was off by more "
-                f"than {K_ESTIMATE_OFF_PCT:g} % in a tenth of the run, of "
+                f"than {K_ESTIMATE_OFF_PCT:g} % for at least a tenth of the run (90th percentile of "
+                "its error after the first 10 min of infusion), of "
                 f"{res.spec.report_patients}: " + "; ".join(counts) + ". The estimator is the "
                 "same for every law; what differs is the loop it sits in."]
     k_rows = []
