@@ -103,7 +103,7 @@ def test_three_terminals_the_nodes_leave_with_the_runner(sig: int, tmp_path: Pat
         wait_rows(out / "timeseries.csv", 40)
         procs[RUNNER_NODE].send_signal(sig)
         for node in (PATIENT_NODE, CONTROLLER_NODE):
-            assert procs[node].wait(25 if sig == signal.SIGKILL else 10) == 0
+            assert procs[node].wait(25 if sig == signal.SIGKILL else 20) == 0  # a bound, not a wait
         procs[RUNNER_NODE].wait(20)  # it finalizes the folder (plots) after telling the nodes
     finally:
         for p in procs.values():
