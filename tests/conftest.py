@@ -62,10 +62,15 @@ def context() -> Iterator[Any]:
     lock.release()
 
 
+#: xdist groups the ROS 2 process tests are dealt into (at most this many beds at once).
+ROS_GROUPS = 2
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """Under pytest-xdist (``-n 2 --dist loadgroup``, the project's default) the tests that start
-    ROS 2 processes run on one worker, one after the other as without xdist, so that two beds
-    never compete for the cores a lockstep test times; the other tests share the other worker."""
-    for item in items:
-        if item.get_closest_marker("ros"):
-            item.add_marker(pytest.mark.xdist_group("ros"))
+    ROS 2 processes are dealt in turn into :data:`ROS_GROUPS` groups, each run on one worker one
+    test after the other: at most that many beds at once (each in its own reserved ROS domain),
+    the other tests filling the gaps."""
+    ros = [item for item in items if item.get_closest_marker("ros")]
+    for i, item in enumerate(ros):
+        item.add_marker(pytest.mark.xdist_group(f"ros{i % ROS_GROUPS}"))

@@ -11,6 +11,7 @@ Needs node and npm; the client's packages are installed from its lock file on fi
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import shutil
@@ -48,12 +49,14 @@ def node_client() -> list[str]:
         if os.environ.get("MAP_TESTBED_REQUIRE_NODE") == "1":
             pytest.fail(f"{why} (MAP_TESTBED_REQUIRE_NODE=1)", pytrace=False)
         pytest.skip(why)
-    if not (CLIENT_DIR / "node_modules" / LIBRARY / "package.json").is_file():
-        res = subprocess.run([npm, "ci", "--prefix", str(CLIENT_DIR), "--no-audit", "--no-fund"],
-                             capture_output=True, text=True, timeout=600)
-        if res.returncode != 0:
-            pytest.fail(f"`npm ci --prefix {CLIENT_DIR.relative_to(REPO)}` failed: "
-                        f"{res.stderr.strip()[-300:]}", pytrace=False)
+    with open(CLIENT_DIR / ".install.lock", "w") as lock:  # one install at a time (xdist)
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not (CLIENT_DIR / "node_modules" / LIBRARY / "package.json").is_file():
+            res = subprocess.run([npm, "ci", "--prefix", str(CLIENT_DIR), "--no-audit",
+                                  "--no-fund"], capture_output=True, text=True, timeout=600)
+            if res.returncode != 0:
+                pytest.fail(f"`npm ci --prefix {CLIENT_DIR.relative_to(REPO)}` failed: "
+                            f"{res.stderr.strip()[-300:]}", pytrace=False)
     return [node, str(CLIENT_DIR / "client.js")]
 
 
