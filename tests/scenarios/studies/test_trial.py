@@ -67,6 +67,7 @@ def test_trial_metrics_equal_the_per_run_engine(tmp_path: Path, source: str) -> 
                                   pd.read_parquet(tmp_path / "r" / series))
 
 
+@pytest.mark.slow  # the batched kernels compile
 def test_results_do_not_depend_on_the_chunk_size_and_resume(tmp_path: Path) -> None:
     spec = TrialSpec(n_patients=5, duration_s=SHORT, controllers=("pi", "lpv-2dof"),
                      scenarios=("paper_disturbance_noise",), series_patients=(1, 4))
@@ -129,6 +130,7 @@ def test_an_external_dask_scheduler_and_workers(tmp_path: Path) -> None:
                 p.kill()
 
 
+@pytest.mark.slow  # the batched kernels compile
 def test_a_law_without_a_batched_step_runs_per_patient_said_once(tmp_path: Path) -> None:
     said: list[str] = []
     spec = TrialSpec(n_patients=4, duration_s=60.0, scenarios=("paper_tracking",),
@@ -141,6 +143,7 @@ def test_a_law_without_a_batched_step_runs_per_patient_said_once(tmp_path: Path)
     assert len(constant) == 4 and np.allclose(constant["total_drug_ml"], 10.0 * 60.0 / 3600.0)
 
 
+@pytest.mark.slow  # the batched kernels compile
 def test_a_user_law_with_a_batched_step_equals_its_per_patient_step(tmp_path: Path) -> None:
     spec = dict(n_patients=3, duration_s=SHORT, controllers=(MINIMAL_BATCHED,),
                 law_params={MINIMAL_BATCHED: {"kp": 5.0}})
@@ -182,6 +185,7 @@ def test_rare_event_table_counts_patients_over_each_threshold() -> None:
     assert rare_event_table(df)["patients"].eq(4).all()  # the incomplete run is left out
 
 
+@pytest.mark.slow  # the batched kernels compile
 def test_api_simulate_rows_equal_the_per_run_engine() -> None:
     batched = simulate("paper_tracking", "lpv-2dof", patients=[1, 4], duration_s=200.0)
     per_run = simulate("paper_tracking", "lpv-2dof", patients=[1, 4], duration_s=200.0,
@@ -190,6 +194,7 @@ def test_api_simulate_rows_equal_the_per_run_engine() -> None:
     pd.testing.assert_frame_equal(batched, per_run)
 
 
+@pytest.mark.slow  # the batched kernels compile
 def test_api_trial_returns_the_tables(tmp_path: Path) -> None:
     result = trial(2, scenarios=["paper_tracking"], controllers=["pi"], duration_s=120.0,
                    out=tmp_path, progress=False, series_patients=[1])

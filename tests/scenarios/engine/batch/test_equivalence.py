@@ -23,6 +23,9 @@ from scenarios.engine.closed_loop import StepRecord, simulate
 from scenarios.studies.cohort import patient_scenario
 
 PAPER = ("paper_tracking", "paper_disturbance_noise", "paper_delay_underestimate")
+#: every test here compiles the batched kernels (about a minute per process on a fresh clone)
+pytestmark = pytest.mark.slow
+
 LAWS = tuple(BUILTIN)  # every built-in law
 #: a user law with a batched step (numpy): the protocol, resync included
 USER_BATCHED = f"{Path(__file__).resolve().parents[4] / 'examples' / 'batched_law.py'}:BatchedMinimalPI"
