@@ -23,7 +23,7 @@ from matplotlib.patches import Patch  # noqa: E402
 from map_interfaces.estimation import EstimatorConfig  # noqa: E402
 from map_interfaces.scenario import load_scenario  # noqa: E402
 from scenarios.engine.closed_loop import simulate  # noqa: E402
-from scenarios.engine.formatting import fixed, md_table, percent  # noqa: E402
+from scenarios.engine.formatting import fixed, interval, md_table, percent  # noqa: E402
 from scenarios.engine.plots import plot_estimation  # noqa: E402
 from scenarios.studies.cohort import patient_scenario, series_of  # noqa: E402
 from scenarios.studies.estimation import (  # noqa: E402
@@ -220,8 +220,8 @@ def _settings_md() -> list[str]:
         f"{c.innovation_gate_sigma:g} sd and {c.innovation_gate_min_mmhg:g} mmHg, step after "
         f"{c.max_gated_samples} gated samples; frozen after {c.frozen_samples} repeats; plausible "
         f"MAP {c.plausible_map_mmhg[0]:g}-{c.plausible_map_mmhg[1]:g} mmHg.",
-        f"- Reported box: K {c.K_box_mmhg_h_per_ml}, T {c.T_box_s}, tau {c.tau_box_s} "
-        "(projections flagged).", ""]
+        f"- Reported box: K {interval(c.K_box_mmhg_h_per_ml, 3)} mmHg h/ml, T "
+        f"{interval(c.T_box_s, 3)} s, tau {interval(c.tau_box_s, 3)} s (projections flagged).", ""]
 
 
 def write_report(result: StudyResult, out_dir: str | Path, command: str) -> Path:
