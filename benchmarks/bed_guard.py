@@ -60,6 +60,7 @@ def one(case: str, tmp: Path, rtf: float) -> tuple[float, int, int, str]:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
 
     path = tmp / "bed.yaml"
     path.write_text(yaml.safe_dump(SCENARIO), encoding="utf-8")
@@ -69,6 +70,8 @@ def one(case: str, tmp: Path, rtf: float) -> tuple[float, int, int, str]:
         ctx = Context()
         rclpy.init(context=ctx, domain_id=h.domain_id)
         watcher = rclpy.create_node("bed_guard_benchmark", context=ctx)
+        executor = SingleThreadedExecutor(context=ctx)  # the global one is bound to no context
+        executor.add_node(watcher)
         seen: dict[str, list[float]] = {"patient": [], "final": []}
         watcher.create_subscription(DiagnosticArray, n.PATIENT_INFO_TOPIC, lambda m: seen[
             "patient"].append(time.time()), w.RECORDER_INFO_QOS)
@@ -76,26 +79,29 @@ def one(case: str, tmp: Path, rtf: float) -> tuple[float, int, int, str]:
             "final"].append(time.time()) if w.run_finished(m) else None, w.RECORDER_INFO_QOS)
         csv = out / "timeseries.csv"
         while _rows(csv) < 20:
-            rclpy.spin_once(watcher, timeout_sec=0.02)
+            executor.spin_once(timeout_sec=0.02)
         before = _rows(csv)
         cmd = ([sys.executable, "-m", MODULES[n.PATIENT_NODE], "--ros-args", "--params-file",
                 str(out / "logs" / f"{n.PATIENT_NODE}.params.yaml")] if case == "duplicate"
                else [sys.executable, "-c", FOREIGN, "30"])
         n_patient = len(seen["patient"])
+        spawn = time.time()
         other = subprocess.Popen(cmd, env=h.env, stdout=subprocess.PIPE,
                                  stderr=subprocess.DEVNULL, text=True)
         try:
             end = time.monotonic() + 60
             while not seen["final"] and time.monotonic() < end:
-                rclpy.spin_once(watcher, timeout_sec=0.02)
+                executor.spin_once(timeout_sec=0.02)
             if case == "foreign":
                 assert other.stdout is not None
                 born = float(other.stdout.readline())
             else:
-                born = seen["patient"][n_patient]  # the duplicate's "waiting for peers"
+                # the duplicate's "waiting for peers"; unseen (the bed stopped first): its spawn
+                born = seen["patient"][n_patient] if len(seen["patient"]) > n_patient else spawn
         finally:
             other.kill()
             other.wait()
+            executor.shutdown()
             watcher.destroy_node()
             rclpy.try_shutdown(context=ctx)
         h.wait(30)
