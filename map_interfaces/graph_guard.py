@@ -41,8 +41,10 @@ from map_interfaces.values import BedAlarmKind
 #: per watched topic, ~0.1 ms; the publishers of a topic only when their count changed).
 CHECK_PERIOD_S = 0.1
 #: Wall time an endpoint may stay nameless on the graph before it is judged: DDS delivers a
-#: participant's node names after its endpoints (a restarted controller is nameless for a moment).
-NAMING_GRACE_S = 2.0
+#: participant's node names after its endpoints (a restarted controller is nameless for a moment;
+#: on a loaded machine the bed's own controller stayed nameless for more than 2 s, and was taken
+#: for a foreign publisher: hence 10 s).
+NAMING_GRACE_S = 10.0
 #: Wall time one node's view of the graph may lag another's (discovery is per participant): a
 #: node that ran stays at least this long after a failed run (:meth:`GraphGuard.linger`), and one
 #: not ready yet waits this long after a runner's final state before it leaves.

@@ -12,6 +12,7 @@ decoded at the door (:meth:`~map_interfaces.lockstep_peer.LockstepPeer.listen`).
 
 from __future__ import annotations
 
+import math
 import sys
 from typing import Any
 
@@ -39,6 +40,10 @@ from map_interfaces.values import AlarmPriority
 from map_patient_node.pump import Pump, PumpPolicy
 from map_patient_node.step import build_faults, build_patient, deliver, observe
 
+#: Simulated time [s] a command with a foreign token keeps the pump's intruder action on, without
+#: the graph's confirmation (its publisher is named, and then judged by the graph, later).
+TOKEN_HOLD_S = 2.0
+
 
 class PatientNode(LockstepPeer):
     """One virtual patient with its monitor and pump; lockstep over topics."""
@@ -58,6 +63,7 @@ class PatientNode(LockstepPeer):
         self.unverified: list[tuple[int, InfusionCommand]] = []
         self.n_stale = 0
         self.n_intruder_msgs = 0
+        self.token_intruder_t_s = -math.inf  # the last step a foreign token's command was due
 
         pub = self.create_publisher
         self.pub_map = pub(FluidPressure, n.MAP_TOPIC, w.STEP_QOS)
@@ -199,6 +205,7 @@ class PatientNode(LockstepPeer):
         for command in due:
             self.n_intruder_msgs += 1
             self.pump.intruder(t_s, f"sender frame_id {command.token!r}")
+            self.token_intruder_t_s = t_s
 
     def _check_commanders(self, t_s: float) -> None:
         """Graph check: every publisher of the command topic must be our controller (a nameless
@@ -207,7 +214,9 @@ class PatientNode(LockstepPeer):
         for e in others:
             if self.pump.intruder(t_s, e.label, key=e.gid):
                 self.get_logger().error(f"intruder on '{n.INFUSION_TOPIC}': {e.label}")
-        self.pump.intruder_present = bool(others)
+        # present from the first evidence: a command with a foreign token counts until the graph
+        # names its publisher (which may take seconds of wall time under load)
+        self.pump.intruder_present = bool(others) or t_s - self.token_intruder_t_s <= TOKEN_HOLD_S
 
 
 def main(args: list[str] | None = None) -> int:
