@@ -96,6 +96,7 @@ class GraphGuard:
         self.baseline: dict[str, int] | None = None  # bed-node instances at readiness
         self._cache: dict[str, tuple[int, float, list[Endpoint]]] = {}
         self._nameless: dict[str, float] = {}  # endpoint GID -> wall time first seen nameless
+        self._named: dict[str, tuple[str, str]] = {}  # endpoint GID -> (node, namespace) once named
         self._unsettled = False
         self._next_s = 0.0
 
@@ -137,14 +138,21 @@ class GraphGuard:
         return cached[2]
 
     def strangers(self, topic: str, owner: str) -> list[Endpoint]:
-        """Publishers of ``topic`` other than ``owner`` in this namespace; a nameless one only
-        after :data:`NAMING_GRACE_S` (until then it makes the guard unsettled)."""
+        """Publishers of ``topic`` other than ``owner`` in this namespace. An endpoint once named
+        keeps that name (its GID is its own; under load the graph has shown a bed's own
+        publisher nameless again, seconds after naming it); one never named is judged only
+        after :data:`NAMING_GRACE_S` nameless (until then it makes the guard unsettled)."""
         now, own = time.monotonic(), self.node.get_namespace()
         out = []
         for e in self.publishers(topic):
-            if not e.named and now - self._nameless.setdefault(e.gid, now) < NAMING_GRACE_S:
+            if e.named:
+                self._named[e.gid] = (e.name, e.namespace)
+            elif e.gid in self._named:
+                e = e._replace(name=self._named[e.gid][0], namespace=self._named[e.gid][1])
+            elif now - self._nameless.setdefault(e.gid, now) < NAMING_GRACE_S:
                 self._unsettled = True
-            elif not e.named or (e.name, e.namespace) != (owner, own):
+                continue
+            if not e.named or (e.name, e.namespace) != (owner, own):
                 out.append(e)
         return out
 
