@@ -4,8 +4,9 @@ It reads from the graph which topics the bed's nodes subscribe to (the shipped n
 namespace and ROS domain) and sends malformed messages of each topic's type: empty and mismatched
 name / position arrays, NaN and infinite values, huge arrays, bogus stamps, junk diagnostics and
 texts, stamped (where it has a stamp) either bogus or at the step the bed is on. Phase 1 (PHASE1_S
-wall seconds) fuzzes only the topics on which a foreign publisher does not stop a run (``/clock``,
-the operator, the events, the pump's command topic); phase 2 then fuzzes every topic. It prints
+wall seconds, from when every bed node reading a topic is matched with its publisher) fuzzes only
+the topics on which a foreign publisher does not stop a run (``/clock``, the operator, the events,
+the pump's command topic); phase 2 then fuzzes every topic. It prints
 ``phase2 <sim time ns>`` when phase 2 starts and ``sent <count>`` at the end; it exits with 3 if a
 topic has a type it cannot fuzz (the test then fails: every subscribed topic must be covered).
 """
@@ -121,6 +122,7 @@ def main() -> int:
             now[0] = max(now[0], w.decode_clock(msg))
     node.create_subscription(Clock, n.CLOCK_TOPIC, on_clock, w.CLOCK_QOS)
     topics: dict[str, Any] = {}
+    readers: dict[str, set[str]] = {}  # topic -> the bed nodes subscribed to it
     end = time.monotonic() + 10.0
     while time.monotonic() < end and len(topics) < 15:  # the bed's subscriptions (graph)
         rclpy.spin_once(node, timeout_sec=0.1)
@@ -131,6 +133,7 @@ def main() -> int:
                     print(f"cannot fuzz {topic} of type {types[0]}", flush=True)
                     return 3
                 topics[topic] = TYPES[types[0]]
+                readers.setdefault(topic, set()).add(bed_node)
     print("topics", " ".join(sorted(topics)), flush=True)
     stops = {f"/{t}" for t in n.PUBLISHER_OF if t != n.INFUSION_TOPIC}
 
@@ -138,7 +141,16 @@ def main() -> int:
         return {t: node.create_publisher(topics[t], t, w.TOPICS.get(
             t.lstrip("/"), w.TOPICS.get(t, (None, w.STEP_QOS)))[1]) for t in chosen}
 
+    def matched(chosen: dict[str, Any]) -> None:
+        """Wait (at most 10 s) until every bed node reading a topic is matched with its publisher:
+        under load discovery takes seconds, and a message sent before is lost to that node."""
+        end = time.monotonic() + 10.0
+        while time.monotonic() < end and any(
+                pub.get_subscription_count() < len(readers[t]) for t, pub in chosen.items()):
+            rclpy.spin_once(node, timeout_sec=0.05)
+
     pubs = publishers([t for t in topics if t not in stops])
+    matched(pubs)
     sent, t0, phase2, huge = 0, time.monotonic(), False, set(pubs)
     while (elapsed := time.monotonic() - t0) < phase1_s + phase2_s:
         if elapsed >= phase1_s and not phase2:
