@@ -39,6 +39,15 @@ from map_interfaces.bounds import MAX_RATE_ML_PER_H
 from scenarios.engine.formatting import jsonable
 from scenarios.engine.running_metrics import RunningMetrics
 
+#: A run's columns by ``timeseries.csv`` name.
+Series = dict[str, NDArray[np.float64]]
+
+
+def scheduled_on_estimator(series: Series) -> bool:
+    """The run's controller was scheduled on the estimator (``scheduling_source`` column)."""
+    source = series.get("scheduling_source")
+    return source is not None and len(source) > 0 and str(source[0]) == "estimator"
+
 #: A step is reached once MAP is within this distance of the new reference [mmHg] (**default**).
 REACH_TOLERANCE_MMHG = 0.5
 #: An unreachable step: the pump at its pushing limit in this share of the samples ...

@@ -14,7 +14,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from numpy.typing import NDArray  # noqa: E402
 
-Series = dict[str, NDArray[np.float64]]
+from scenarios.engine.metrics import Series, scheduled_on_estimator  # noqa: E402
+
 COLORS = {"lpv": "tab:blue", "pi": "tab:red", "manual": "tab:green", "smith-pi": "tab:purple",
           "lpv-2dof": "tab:cyan", "pi-scheduled": "tab:olive", "lpv-imc": "tab:brown"}
 
@@ -30,12 +31,6 @@ def label_color(label: str, index: int) -> str:
 
 def _minutes(t_s: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.asarray(t_s, dtype=float) / 60.0
-
-
-def scheduled_on_estimator(series: Series) -> bool:
-    """The run's controller was scheduled on the estimator (``scheduling_source`` column)."""
-    source = series.get("scheduling_source")
-    return source is not None and len(source) > 0 and str(source[0]) == "estimator"
 
 
 def plot_run(series: Series, title: str, out_dir: Path, controller_kind: str) -> list[Path]:

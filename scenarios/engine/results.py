@@ -32,8 +32,13 @@ from lpv_controller_node.step import gain_grid_path
 from map_interfaces.scenario import Scenario
 from scenarios.engine.closed_loop import StepRecord
 from scenarios.engine.formatting import md_table, sig
-from scenarios.engine.metrics import RunMetrics, compute_metrics, estimation_metrics
-from scenarios.engine.plots import Series, plot_run, scheduled_on_estimator
+from scenarios.engine.metrics import (
+    RunMetrics,
+    Series,
+    compute_metrics,
+    estimation_metrics,
+    scheduled_on_estimator,
+)
 
 MANIFEST_SCHEMA = 1
 TEXT_COLUMNS = frozenset({"mode", "faults", "alarms", "scheduling_source"})
@@ -130,6 +135,8 @@ class ResultWriter:
                 (self.out_dir / "metrics.json").write_text(
                     json.dumps(doc, indent=2) + "\n", encoding="utf-8")
                 if plots:
+                    from scenarios.engine.plots import plot_run  # matplotlib: only to draw
+
                     title = f"{self.scenario.name} ({self.controller_kind})"
                     if not complete:
                         title += " [INCOMPLETE]"
