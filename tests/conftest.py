@@ -63,7 +63,7 @@ def context() -> Iterator[Any]:
 
 
 #: xdist groups the ROS 2 process tests are dealt into (at most this many beds at once).
-ROS_GROUPS = 1
+ROS_GROUPS = 2
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

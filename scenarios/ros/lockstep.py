@@ -67,6 +67,9 @@ RUNNER_SETTINGS: tuple[tuple[str, object, str, float | None, float | None], ...]
     ("control_law", "", "Expected control law of the controller node; '' = any.", None, None),
     ("real_time_factor", 0.0, "Pacing: sim seconds per wall second; 0 = as fast as possible [-].",
      0.0, 1e6),
+    ("pace_from_s", 0.0, "Sim time from which real_time_factor paces the steps [s].", 0.0, 1e9),
+    ("pace_until_s", 0.0, "Sim time from which the steps run unpaced again; 0 = the end [s].",
+     0.0, 1e9),
     ("watchdog_timeout_s", 10.0, "Wall time a node may take to answer one step [s].", 0.01, 3600.0),
     ("ready_timeout_s", 60.0, "Wall time to wait for the other nodes [s].", 0.1, 3600.0),
     ("record", True, "Write every topic to OUT_DIR/recording.mcap [bool].", None, None),
@@ -93,6 +96,8 @@ class RunnerSettings:
     out_dir: str
     control_law: str
     real_time_factor: float
+    pace_from_s: float
+    pace_until_s: float
     watchdog_timeout_s: float
     ready_timeout_s: float
     record: bool
@@ -265,14 +270,30 @@ def open_result_writer(settings: RunnerSettings, scenario: Scenario, kind: str,
     return ResultWriter(out, scenario, kind, path_kind="ros2-three-process", extra={
         "ros": {"namespace": namespace,
                 "recording": "recording.mcap" if settings.record else None,
-                "real_time_factor": settings.real_time_factor, "live": settings.live}})
+                "real_time_factor": settings.real_time_factor,
+                "pace_window_s": [settings.pace_from_s, settings.pace_until_s or None],
+                "live": settings.live}})
 
 
-def pace(executor: Any, wall0: float, t_s: float, real_time_factor: float) -> None:
-    """Real-time pacing: spin until step ``t_s`` is due, ``t_s / X`` wall seconds after step 0
-    (``wall0``, monotonic); X = ``real_time_factor``, 0 = no pacing."""
-    if real_time_factor > 0.0:
-        target = wall0 + t_s / real_time_factor
+class Pacer:
+    """Real-time pacing of the steps in the window [``pace_from_s``, ``pace_until_s``) (0 = to
+    the end): step t_s is due ``(t_s - t0) / X`` wall seconds after the window's first step t0;
+    X = ``real_time_factor``, 0 = no pacing. A window lets a run spend wall time only where it
+    needs it (a process-level fault must be seen on the DDS graph), and run unpaced elsewhere."""
+
+    def __init__(self, settings: RunnerSettings) -> None:
+        self.factor = settings.real_time_factor
+        self.start_s = settings.pace_from_s
+        self.stop_s = settings.pace_until_s if settings.pace_until_s > 0.0 else math.inf
+        self._origin: tuple[float, float] | None = None  # (wall, sim) of the window's first step
+
+    def pace(self, executor: Any, t_s: float) -> None:
+        """Spin until step ``t_s`` is due."""
+        if self.factor <= 0.0 or not self.start_s <= t_s < self.stop_s:
+            return
+        if self._origin is None:
+            self._origin = (time.monotonic(), t_s)
+        target = self._origin[0] + (t_s - self._origin[1]) / self.factor
         while (left := target - time.monotonic()) > 0:
             executor.spin_once(timeout_sec=min(left, 0.1))
 

@@ -5,7 +5,8 @@ holds every answer of the step (:mod:`scenarios.ros.lockstep`), writes the row t
 write and records every message, as the CDR bytes that travelled, in ``recording.mcap`` (``live``: also
 to a viewer, :mod:`scenarios.ros.live`). A wall-clock watchdog names a node that does not answer; with
 ``command_grace_s`` > 0 a silent controller does not stop the run (the pump decides).
-``real_time_factor`` > 0 paces the steps. SIGINT or SIGTERM: recording flushed, folder marked incomplete.
+``real_time_factor`` > 0 paces the steps in [``pace_from_s``, ``pace_until_s``). SIGINT or SIGTERM:
+recording flushed, folder marked incomplete.
 Its graph guard (:mod:`map_interfaces.graph_guard`) judges every control-plane topic: a second bed or a
 foreign publisher stops the run (it is never marked complete); every message is decoded at the door
 (:func:`map_interfaces.wire.receive`), a malformed one is dropped and counted in the manifest. A run that
@@ -42,13 +43,13 @@ from scenarios.ros.lockstep import (
     BEFORE_START,
     RUNNER_SETTINGS,
     Answers,
+    Pacer,
     RunFailed,
     RunnerSettings,
     await_answers,
     effective_scenario,
     final_state,
     open_result_writer,
-    pace,
     ready_owners,
     spin_while,
 )
@@ -126,10 +127,10 @@ class RunnerNode(Node):
 
     def _run_steps(self, executor: Any, scenario: Scenario) -> None:
         h, cfg = scenario.control_period_s, self.settings
-        wall0 = time.monotonic()
+        pacer = Pacer(cfg)
         for k in range(scenario.n_steps):
             ns, t_s = k * self.h_ns, k * h
-            pace(executor, wall0, t_s, cfg.real_time_factor)
+            pacer.pace(executor, t_s)
             self.answers.now_ns = ns
             self._ros_clock.set_ros_time_override(RosTime(nanoseconds=ns))  # type: ignore[attr-defined]
             reference = scenario.reference_at(t_s)

@@ -210,6 +210,19 @@ def records_from_run(run_dir: str | Path) -> list[StepRecord]:
 #: Pacing of runs with an intruder: discovering a new participant takes wall time (~0.1-1 s),
 #: which at the unpaced speed (~1000 steps/s) would be hundreds of sim seconds.
 INTRUDER_REAL_TIME_FACTOR = 50.0
+#: Sim time paced before an intruder appears and after it leaves: the graph shows it gone up to
+#: ~2 s of wall time after (100 s of sim at 50x); outside these windows the run is unpaced.
+INTRUDER_PACE_MARGIN_S = (10.0, 100.0)
+
+
+def intruder_pace_window_s(scenario: Scenario) -> tuple[float, float] | None:
+    """The sim-time window a run with intruders is paced in (None: no intruder, no pacing)."""
+    spans = [(f.start_s, f.start_s + f.duration_s) for f in scenario.faults
+             if f.kind == "intruder_publisher"]
+    if not spans:
+        return None
+    return (max(0.0, min(a for a, _ in spans) - INTRUDER_PACE_MARGIN_S[0]),
+            max(b for _, b in spans) + INTRUDER_PACE_MARGIN_S[1])
 
 #: Per-step topics whose every step must be in the recording (samples lost otherwise).
 RECORDED_STEP_TOPICS = ("map", "scheduling", "patient/truth", "pump/status", "scenario/step")
@@ -244,12 +257,13 @@ def run_ros(scenario_path: Path, kind: str, out_dir: Path, *, timeout_s: float =
     from scenarios.ros.harness import run_scenario
 
     scenario = with_law_params(load_scenario(scenario_path), law_params or {})
-    paced = any(f.kind == "intruder_publisher" for f in scenario.faults)
+    window = intruder_pace_window_s(scenario)
     result = run_scenario(scenario_path, out_dir, controller=kind, plots=False,
                           timeout_s=timeout_s,
                           scenario_overrides={"controller": scenario.controller.model_dump(
                               mode="json")} if law_params else None,
-                          real_time_factor=INTRUDER_REAL_TIME_FACTOR if paced else 0.0)
+                          real_time_factor=INTRUDER_REAL_TIME_FACTOR if window else 0.0,
+                          pace_window_s=window or (0.0, 0.0))
     records = records_from_run(out_dir) if (out_dir / "timeseries.csv").exists() else []
     counts = recording_counts(out_dir) if (out_dir / "recording.mcap").exists() else {}
     recorded = min((counts.get(t, 0) for t in RECORDED_STEP_TOPICS), default=0)

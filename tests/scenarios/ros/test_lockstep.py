@@ -20,7 +20,16 @@ from map_interfaces.messages import (
 )
 from map_interfaces.scenario import load_scenario
 from map_interfaces.values import SchedulingParameters
-from scenarios.ros.lockstep import Answers, RunFailed, diagnose, effective_scenario, ready_owners
+from scenarios.ros.lockstep import (
+    RUNNER_SETTINGS,
+    Answers,
+    Pacer,
+    RunFailed,
+    RunnerSettings,
+    diagnose,
+    effective_scenario,
+    ready_owners,
+)
 
 ORACLE = load_scenario("paper_tracking")
 ESTIMATED = ORACLE.with_overrides(scheduling={"source": "estimator"})
@@ -99,3 +108,44 @@ def test_a_late_answers_alarm_is_reported_on_the_next_row(when: str) -> None:
     second = answers.record(h, 85.0)
     assert first.mode == "no_command" and first.alarms == "pump_watchdog"
     assert second.mode != "no_command" and second.alarms == "controller_resync"
+
+
+def _settings(**changes: object) -> RunnerSettings:
+    defaults = {name: default for name, default, *_ in RUNNER_SETTINGS}
+    return RunnerSettings(**{**defaults, **changes})  # type: ignore[arg-type]
+
+
+class _WallClock:
+    """A wall clock that only ``spin_once`` moves (the pacer's executor)."""
+
+    def __init__(self) -> None:
+        self.now_s = 1000.0
+
+    def monotonic(self) -> float:
+        return self.now_s
+
+    def spin_once(self, timeout_sec: float) -> None:
+        self.now_s += timeout_sec
+
+
+@pytest.mark.parametrize(("window", "paced"), [((0.0, 0.0), range(0, 50)),
+                                               ((10.0, 20.0), range(10, 20))])
+def test_the_pacer_spends_wall_time_only_in_its_window(
+        window: tuple[float, float], paced: range, monkeypatch: pytest.MonkeyPatch) -> None:
+    import scenarios.ros.lockstep as ls
+
+    clock = _WallClock()
+    monkeypatch.setattr(ls.time, "monotonic", clock.monotonic)
+    pacer = Pacer(_settings(real_time_factor=4.0, pace_from_s=window[0], pace_until_s=window[1]))
+    due: dict[int, float] = {}
+    for k in range(50):
+        before = clock.now_s
+        pacer.pace(clock, float(k))
+        due[k] = clock.now_s
+        assert k in paced or clock.now_s == before  # outside the window: no wait at all
+    t0 = paced[0]
+    for k in paced:  # step k no earlier than (k - t0) / X wall seconds after the window's start
+        assert due[k] - due[t0] == pytest.approx((k - t0) / 4.0)
+    unpaced = Pacer(_settings(real_time_factor=0.0, pace_from_s=10.0))
+    unpaced.pace(clock, 30.0)
+    assert clock.now_s == due[49]
