@@ -67,7 +67,7 @@ ROS_GROUPS = 2
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Under pytest-xdist (``-n 2 --dist loadgroup``, the project's default) the tests that start
+    """Under pytest-xdist (``-n 3 --dist loadgroup``, the project's default) the tests that start
     ROS 2 processes are dealt in turn into :data:`ROS_GROUPS` groups, each run on one worker one
     test after the other: at most that many beds at once (each in its own reserved ROS domain),
     the other tests filling the gaps."""
