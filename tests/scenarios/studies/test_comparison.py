@@ -83,6 +83,7 @@ def test_the_training_seed_is_never_a_reporting_seed() -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("batch_kernels")  # the batched engine: compiled once (test_equivalence)
 def test_compare_runs_end_to_end_and_writes_the_page(tmp_path: Path) -> None:
     from scenarios.cli import main
 

@@ -21,6 +21,8 @@ from scenarios.api import simulate, trial
 from scenarios.studies.rare_events import clopper_pearson_upper, rare_event_table
 from scenarios.studies.trial import TRIAL_CONTROLLERS, TrialRun, TrialSpec, run_trial
 
+pytestmark = pytest.mark.xdist_group("batch_kernels")  # compiled once (test_equivalence)
+
 ROOT = Path(__file__).resolve().parents[3]
 SHORT = 300.0
 MINIMAL_BATCHED = f"{ROOT / 'examples' / 'batched_law.py'}:BatchedMinimalPI"

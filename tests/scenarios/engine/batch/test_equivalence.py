@@ -24,7 +24,9 @@ from scenarios.studies.cohort import patient_scenario
 
 PAPER = ("paper_tracking", "paper_disturbance_noise", "paper_delay_underestimate")
 #: every test here compiles the batched kernels (about a minute per process on a fresh clone)
-pytestmark = pytest.mark.slow
+#: On one xdist worker with the other tests of the batched kernels: their numba kernels compile
+#: once (~30 s of CPU on a fresh clone), not once per worker.
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("batch_kernels")]
 
 LAWS = tuple(BUILTIN)  # every built-in law
 #: a user law with a batched step (numpy): the protocol, resync included
