@@ -23,7 +23,7 @@ from typing import Any
 
 from lpv_controller_node.law import ControlOutput
 from map_interfaces import names as n
-from map_interfaces.errors import ScenarioError
+from map_interfaces.errors import NodeConfigError, ScenarioError
 from map_interfaces.messages import ControllerInfo, EstimatorInfo, PatientInfo
 from map_interfaces.scenario import Scenario, parse_scenario
 from map_interfaces.stamps import stamp_to_s
@@ -285,6 +285,9 @@ class Pacer:
         self.factor = settings.real_time_factor
         self.start_s = settings.pace_from_s
         self.stop_s = settings.pace_until_s if settings.pace_until_s > 0.0 else math.inf
+        if self.stop_s <= self.start_s:
+            raise NodeConfigError(f"parameter 'pace_until_s': {settings.pace_until_s:g} is not after "
+                                  f"pace_from_s = {settings.pace_from_s:g} (0 = the end)")
         self._origin: tuple[float, float] | None = None  # (wall, sim) of the window's first step
 
     def pace(self, executor: Any, t_s: float) -> None:

@@ -65,6 +65,7 @@ class RunnerNode(Node):
         self.scenario = declare_scenario(self, RUNNER_PARAMS)
         self.settings = RunnerSettings(**{name: declare(self, name, default, text, lo=lo, hi=hi)
                                           for name, default, text, lo, hi in RUNNER_SETTINGS})
+        self.pacer = Pacer(self.settings)
         self.n_command_timeouts = 0
         self.h_ns = period_ns(self.scenario.control_period_s)
         self.external = self.settings.external_controller  # '' = the shipped controller node
@@ -127,10 +128,9 @@ class RunnerNode(Node):
 
     def _run_steps(self, executor: Any, scenario: Scenario) -> None:
         h, cfg = scenario.control_period_s, self.settings
-        pacer = Pacer(cfg)
         for k in range(scenario.n_steps):
             ns, t_s = k * self.h_ns, k * h
-            pacer.pace(executor, t_s)
+            self.pacer.pace(executor, t_s)
             self.answers.now_ns = ns
             self._ros_clock.set_ros_time_override(RosTime(nanoseconds=ns))  # type: ignore[attr-defined]
             reference = scenario.reference_at(t_s)

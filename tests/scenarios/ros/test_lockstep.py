@@ -149,3 +149,11 @@ def test_the_pacer_spends_wall_time_only_in_its_window(
     unpaced = Pacer(_settings(real_time_factor=0.0, pace_from_s=10.0))
     unpaced.pace(clock, 30.0)
     assert clock.now_s == due[49]
+
+
+def test_a_pace_window_that_ends_before_it_starts_names_the_parameter() -> None:
+    from map_interfaces.errors import NodeConfigError
+
+    with pytest.raises(NodeConfigError, match=r"^parameter 'pace_until_s': 100 is not after "
+                                              r"pace_from_s = 290 \(0 = the end\)$"):
+        Pacer(_settings(real_time_factor=50.0, pace_from_s=290.0, pace_until_s=100.0))
