@@ -135,11 +135,11 @@ def evaluate(scenario: Scenario, controller: str, records: Sequence[StepRecord],
                             f"{len(window)} steps from detection to the fault end, "
                             f"{len(wrong)} not at {rate:g} ml/h"))
     if exp.delivered_holds_last_command:
-        # every run of silent steps (a late answer under load is one too) holds the rate
-        # delivered just before it
+        # every run of silent steps (a late answer under load is one too) holds the rate the
+        # pump had: the one delivered just before, or a command that reached the pump in the
+        # silent step itself, after the runner's grace (the killed controller's last answer)
         silent = [i for i, r in enumerate(records) if r.t_s >= start and r.mode == NO_COMMAND]
-        wrong = [records[i].t_s for i in silent if i == 0 or records[i].delivered_ml_per_h
-                 != records[i - 1].delivered_ml_per_h]
+        wrong = [records[i].t_s for i in silent if i == 0 or not _holds(records[i - 1], records[i])]
         checks.append(Check("delivered_holds_last_command", bool(silent) and not wrong,
                             f"{len(silent)} silent steps, {len(wrong)} not at the rate before"))
     if exp.delivered_equals_commanded:
@@ -155,6 +155,14 @@ def evaluate(scenario: Scenario, controller: str, records: Sequence[StepRecord],
         map_true_min_mmhg=min(y), map_true_max_mmhg=max(y), max_rate_ml_per_h=rate_max,
         samples_lost=lost, alarms_raised=raised, checks=checks, path=path,
         commands_missing=missing, resync_jump_ml_per_h=jump)
+
+
+def _holds(before: StepRecord, silent: StepRecord) -> bool:
+    """A silent step's pump kept its rate: the one delivered before, or a command it received
+    late in this step (its command changed, and it delivers that)."""
+    late = silent.infusion_ml_per_h != before.infusion_ml_per_h
+    return silent.delivered_ml_per_h == (silent.infusion_ml_per_h if late else
+                                         before.delivered_ml_per_h)
 
 
 def _rejected_not_integrated(records: Sequence[StepRecord]) -> bool:
@@ -210,19 +218,19 @@ def records_from_run(run_dir: str | Path) -> list[StepRecord]:
 #: Pacing of runs with an intruder: discovering a new participant takes wall time (~0.1-1 s),
 #: which at the unpaced speed (~1000 steps/s) would be hundreds of sim seconds.
 INTRUDER_REAL_TIME_FACTOR = 50.0
-#: Sim time paced before an intruder appears and after it leaves: the graph shows it gone up to
-#: ~2 s of wall time after (100 s of sim at 50x); outside these windows the run is unpaced.
-INTRUDER_PACE_MARGIN_S = (10.0, 100.0)
+#: Sim time paced after the last intruder leaves: the graph shows it gone up to ~2 s of wall time
+#: later (100 s of sim at 50x); the rest of the run is unpaced.
+INTRUDER_PACE_AFTER_S = 100.0
 
 
 def intruder_pace_window_s(scenario: Scenario) -> tuple[float, float] | None:
-    """The sim-time window a run with intruders is paced in (None: no intruder, no pacing)."""
-    spans = [(f.start_s, f.start_s + f.duration_s) for f in scenario.faults
-             if f.kind == "intruder_publisher"]
-    if not spans:
-        return None
-    return (max(0.0, min(a for a, _ in spans) - INTRUDER_PACE_MARGIN_S[0]),
-            max(b for _, b in spans) + INTRUDER_PACE_MARGIN_S[1])
+    """The sim-time window a run with intruders is paced in (None: no intruder, no pacing).
+
+    It starts at 0: the fault agent starts with the bed, and the pump must have discovered its
+    participant before the intruder appears (a window from 10 s before the intruder left a loaded
+    machine 1.2 s of wall time for that, and the pump saw the intruder 96 s of sim late)."""
+    ends = [f.start_s + f.duration_s for f in scenario.faults if f.kind == "intruder_publisher"]
+    return (0.0, max(ends) + INTRUDER_PACE_AFTER_S) if ends else None
 
 #: Per-step topics whose every step must be in the recording (samples lost otherwise).
 RECORDED_STEP_TOPICS = ("map", "scheduling", "patient/truth", "pump/status", "scenario/step")

@@ -137,13 +137,13 @@ def test_pump_policies(name: str, policy: str, expected_ml_per_h: float | None,
     rec = records_from_run(out)
     if name.startswith("watchdog"):
         i = next(i for i, r in enumerate(rec) if "pump_watchdog" in r.alarms)
-        first = i  # the silent run the watchdog fired in (a late answer under load is silent too)
-        while rec[first - 1].mode == "no_command":
-            first -= 1
+        assert rec[i - 1].mode == "no_command"  # it fired in a silent run
         last = i
         while rec[last + 1].mode == "no_command":
             last += 1
-        held = rec[first - 1].delivered_ml_per_h
+        # the rate the pump had when its watchdog fired (the killed controller's last answer may
+        # reach it in the first silent step, after the runner's grace)
+        held = rec[i - 1].delivered_ml_per_h
         after = {r.delivered_ml_per_h for r in rec[i:last + 1]}
         assert after == {held if expected_ml_per_h is None else expected_ml_per_h}
     else:

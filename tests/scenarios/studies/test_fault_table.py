@@ -96,3 +96,32 @@ def test_fault_table_is_generated(tmp_path: Path) -> None:
     rows = json.loads((tmp_path / "fault_table.json").read_text(),  # strict JSON: no NaN
                       parse_constant=lambda c: pytest.fail(f"fault_table.json holds {c}"))
     assert [r["scenario"] for r in rows] == [o.scenario for o in outcomes]
+
+
+def test_a_silent_run_holds_the_last_rate_the_pump_received() -> None:
+    """``delivered_holds_last_command``: a command that reached the pump in the first silent step
+    (after the runner's grace) is the rate held; a rate that changes with no new command fails."""
+    from map_interfaces.values import NO_COMMAND
+
+    scenario = load_scenario("watchdog_hold")
+    rows = simulate(scenario.with_overrides(faults=[], duration_s=400.0), "pi").records
+
+    def silence(late_ml_per_h: float | None, drift_at_s: float | None) -> list:
+        out, held = list(rows), rows[299].delivered_ml_per_h
+        for i in range(300, 327):
+            rate = late_ml_per_h if late_ml_per_h is not None else held
+            if drift_at_s is not None and rows[i].t_s >= drift_at_s:
+                rate += 1.0
+            cmd = late_ml_per_h if late_ml_per_h is not None else rows[299].infusion_ml_per_h
+            out[i] = dataclasses.replace(rows[i], mode=NO_COMMAND, infusion_ml_per_h=cmd,
+                                         delivered_ml_per_h=rate)
+        return out
+
+    def check(records: list) -> bool:
+        return next(c for c in evaluate(scenario, "pi", records).checks
+                    if c.name == "delivered_holds_last_command").passed
+
+    assert check(silence(None, None))
+    assert check(silence(rows[299].delivered_ml_per_h - 0.13, None))  # the killed one's last answer
+    assert not check(silence(None, 310.0))
+    assert not check(silence(rows[299].delivered_ml_per_h - 0.13, 310.0))
