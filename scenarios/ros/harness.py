@@ -121,17 +121,16 @@ class Harness:
         ROS namespace of the bed (``-r __ns:=...``), '' for none.
     domain_id:
         Use this ROS domain id (not reserved: the caller owns it); default: reserve a free one.
-    real_time_factor, pace_window_s:
-        Pacing (sim seconds per wall second, 0 = none) of the steps in the sim-time window
-        ``[from, until)`` (until 0 = the end): the runner's ``real_time_factor``,
-        ``pace_from_s`` and ``pace_until_s``.
+    real_time_factor, pace_until_s:
+        Pacing (sim seconds per wall second, 0 = none) of the steps before ``pace_until_s`` of
+        sim time (0 = all): the runner's parameters of these names.
     """
 
     def __init__(self, scenario: str | Path, out_dir: str | Path, *, controller: str | None = None,
                  scenario_overrides: dict[str, Any] | None = None,
                  node_params: dict[str, dict[str, Any]] | None = None, namespace: str = "",
                  domain_id: int | None = None, real_time_factor: float = 0.0,
-                 pace_window_s: tuple[float, float] = (0.0, 0.0),
+                 pace_until_s: float = 0.0,
                  watchdog_timeout_s: float = 10.0, ready_timeout_s: float = 60.0,
                  record: bool = True, plots: bool = True,
                  extra_env: dict[str, str] | None = None,
@@ -158,7 +157,7 @@ class Harness:
             "out_dir": str(self.out_dir), "external_controller": external_controller,
             "control_law": "" if external_controller else self.controller,
             "real_time_factor": float(real_time_factor),
-            "pace_from_s": float(pace_window_s[0]), "pace_until_s": float(pace_window_s[1]),
+            "pace_until_s": float(pace_until_s),
             "watchdog_timeout_s": float(watchdog_timeout_s),
             "ready_timeout_s": float(ready_timeout_s), "record": record, "plots": plots,
             "command_grace_s": float(command_grace_s)}

@@ -23,7 +23,7 @@ from typing import Any
 
 from lpv_controller_node.law import ControlOutput
 from map_interfaces import names as n
-from map_interfaces.errors import NodeConfigError, ScenarioError
+from map_interfaces.errors import ScenarioError
 from map_interfaces.messages import ControllerInfo, EstimatorInfo, PatientInfo
 from map_interfaces.scenario import Scenario, parse_scenario
 from map_interfaces.stamps import stamp_to_s
@@ -67,8 +67,7 @@ RUNNER_SETTINGS: tuple[tuple[str, object, str, float | None, float | None], ...]
     ("control_law", "", "Expected control law of the controller node; '' = any.", None, None),
     ("real_time_factor", 0.0, "Pacing: sim seconds per wall second; 0 = as fast as possible [-].",
      0.0, 1e6),
-    ("pace_from_s", 0.0, "Sim time from which real_time_factor paces the steps [s].", 0.0, 1e9),
-    ("pace_until_s", 0.0, "Sim time from which the steps run unpaced again; 0 = the end [s].",
+    ("pace_until_s", 0.0, "Sim time from which the steps run unpaced; 0 = paced to the end [s].",
      0.0, 1e9),
     ("watchdog_timeout_s", 10.0, "Wall time a node may take to answer one step [s].", 0.01, 3600.0),
     ("ready_timeout_s", 60.0, "Wall time to wait for the other nodes [s].", 0.1, 3600.0),
@@ -96,7 +95,6 @@ class RunnerSettings:
     out_dir: str
     control_law: str
     real_time_factor: float
-    pace_from_s: float
     pace_until_s: float
     watchdog_timeout_s: float
     ready_timeout_s: float
@@ -271,32 +269,18 @@ def open_result_writer(settings: RunnerSettings, scenario: Scenario, kind: str,
         "ros": {"namespace": namespace,
                 "recording": "recording.mcap" if settings.record else None,
                 "real_time_factor": settings.real_time_factor,
-                "pace_window_s": [settings.pace_from_s, settings.pace_until_s or None],
+                "pace_until_s": settings.pace_until_s or None,
                 "live": settings.live}})
 
 
-class Pacer:
-    """Real-time pacing of the steps in the window [``pace_from_s``, ``pace_until_s``) (0 = to
-    the end): step t_s is due ``(t_s - t0) / X`` wall seconds after the window's first step t0;
-    X = ``real_time_factor``, 0 = no pacing. A window lets a run spend wall time only where it
-    needs it (a process-level fault must be seen on the DDS graph), and run unpaced elsewhere."""
-
-    def __init__(self, settings: RunnerSettings) -> None:
-        self.factor = settings.real_time_factor
-        self.start_s = settings.pace_from_s
-        self.stop_s = settings.pace_until_s if settings.pace_until_s > 0.0 else math.inf
-        if self.stop_s <= self.start_s:
-            raise NodeConfigError(f"parameter 'pace_until_s': {settings.pace_until_s:g} is not after "
-                                  f"pace_from_s = {settings.pace_from_s:g} (0 = the end)")
-        self._origin: tuple[float, float] | None = None  # (wall, sim) of the window's first step
-
-    def pace(self, executor: Any, t_s: float) -> None:
-        """Spin until step ``t_s`` is due."""
-        if self.factor <= 0.0 or not self.start_s <= t_s < self.stop_s:
-            return
-        if self._origin is None:
-            self._origin = (time.monotonic(), t_s)
-        target = self._origin[0] + (t_s - self._origin[1]) / self.factor
+def pace(executor: Any, wall0: float, t_s: float, settings: RunnerSettings) -> None:
+    """Real-time pacing: spin until step ``t_s`` is due, ``t_s / X`` wall seconds after step 0
+    (``wall0``, monotonic); X = ``real_time_factor``, 0 = no pacing. Steps from
+    ``pace_until_s`` on (0 = none) run unpaced: a run spends wall time only while it needs it (a
+    process-level fault must be seen on the DDS graph)."""
+    until_s = settings.pace_until_s
+    if settings.real_time_factor > 0.0 and (until_s <= 0.0 or t_s < until_s):
+        target = wall0 + t_s / settings.real_time_factor
         while (left := target - time.monotonic()) > 0:
             executor.spin_once(timeout_sec=min(left, 0.1))
 

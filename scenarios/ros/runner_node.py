@@ -5,8 +5,8 @@ holds every answer of the step (:mod:`scenarios.ros.lockstep`), writes the row t
 write and records every message, as the CDR bytes that travelled, in ``recording.mcap`` (``live``: also
 to a viewer, :mod:`scenarios.ros.live`). A wall-clock watchdog names a node that does not answer; with
 ``command_grace_s`` > 0 a silent controller does not stop the run (the pump decides).
-``real_time_factor`` > 0 paces the steps in [``pace_from_s``, ``pace_until_s``). SIGINT or SIGTERM:
-recording flushed, folder marked incomplete.
+``real_time_factor`` > 0 paces the steps (up to ``pace_until_s``). SIGINT or SIGTERM: recording
+flushed, folder marked incomplete.
 Its graph guard (:mod:`map_interfaces.graph_guard`) judges every control-plane topic: a second bed or a
 foreign publisher stops the run (it is never marked complete); every message is decoded at the door
 (:func:`map_interfaces.wire.receive`), a malformed one is dropped and counted in the manifest. A run that
@@ -43,13 +43,13 @@ from scenarios.ros.lockstep import (
     BEFORE_START,
     RUNNER_SETTINGS,
     Answers,
-    Pacer,
     RunFailed,
     RunnerSettings,
     await_answers,
     effective_scenario,
     final_state,
     open_result_writer,
+    pace,
     ready_owners,
     spin_while,
 )
@@ -65,7 +65,6 @@ class RunnerNode(Node):
         self.scenario = declare_scenario(self, RUNNER_PARAMS)
         self.settings = RunnerSettings(**{name: declare(self, name, default, text, lo=lo, hi=hi)
                                           for name, default, text, lo, hi in RUNNER_SETTINGS})
-        self.pacer = Pacer(self.settings)
         self.n_command_timeouts = 0
         self.h_ns = period_ns(self.scenario.control_period_s)
         self.external = self.settings.external_controller  # '' = the shipped controller node
@@ -128,9 +127,10 @@ class RunnerNode(Node):
 
     def _run_steps(self, executor: Any, scenario: Scenario) -> None:
         h, cfg = scenario.control_period_s, self.settings
+        wall0 = time.monotonic()
         for k in range(scenario.n_steps):
             ns, t_s = k * self.h_ns, k * h
-            self.pacer.pace(executor, t_s)
+            pace(executor, wall0, t_s, cfg)
             self.answers.now_ns = ns
             self._ros_clock.set_ros_time_override(RosTime(nanoseconds=ns))  # type: ignore[attr-defined]
             reference = scenario.reference_at(t_s)

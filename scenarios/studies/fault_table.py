@@ -223,14 +223,14 @@ INTRUDER_REAL_TIME_FACTOR = 50.0
 INTRUDER_PACE_AFTER_S = 100.0
 
 
-def intruder_pace_window_s(scenario: Scenario) -> tuple[float, float] | None:
-    """The sim-time window a run with intruders is paced in (None: no intruder, no pacing).
+def intruder_pace_until_s(scenario: Scenario) -> float | None:
+    """Sim time up to which a run with intruders is paced (None: no intruder, no pacing).
 
-    It starts at 0: the fault agent starts with the bed, and the pump must have discovered its
-    participant before the intruder appears (a window from 10 s before the intruder left a loaded
+    Pacing starts at 0: the fault agent starts with the bed, and the pump must have discovered its
+    participant before the intruder appears (pacing from 10 s before the intruder left a loaded
     machine 1.2 s of wall time for that, and the pump saw the intruder 96 s of sim late)."""
     ends = [f.start_s + f.duration_s for f in scenario.faults if f.kind == "intruder_publisher"]
-    return (0.0, max(ends) + INTRUDER_PACE_AFTER_S) if ends else None
+    return max(ends) + INTRUDER_PACE_AFTER_S if ends else None
 
 #: Per-step topics whose every step must be in the recording (samples lost otherwise).
 RECORDED_STEP_TOPICS = ("map", "scheduling", "patient/truth", "pump/status", "scenario/step")
@@ -265,13 +265,13 @@ def run_ros(scenario_path: Path, kind: str, out_dir: Path, *, timeout_s: float =
     from scenarios.ros.harness import run_scenario
 
     scenario = with_law_params(load_scenario(scenario_path), law_params or {})
-    window = intruder_pace_window_s(scenario)
+    until_s = intruder_pace_until_s(scenario)
     result = run_scenario(scenario_path, out_dir, controller=kind, plots=False,
                           timeout_s=timeout_s,
                           scenario_overrides={"controller": scenario.controller.model_dump(
                               mode="json")} if law_params else None,
-                          real_time_factor=INTRUDER_REAL_TIME_FACTOR if window else 0.0,
-                          pace_window_s=window or (0.0, 0.0))
+                          real_time_factor=INTRUDER_REAL_TIME_FACTOR if until_s else 0.0,
+                          pace_until_s=until_s or 0.0)
     records = records_from_run(out_dir) if (out_dir / "timeseries.csv").exists() else []
     counts = recording_counts(out_dir) if (out_dir / "recording.mcap").exists() else {}
     recorded = min((counts.get(t, 0) for t in RECORDED_STEP_TOPICS), default=0)

@@ -23,11 +23,11 @@ from map_interfaces.values import SchedulingParameters
 from scenarios.ros.lockstep import (
     RUNNER_SETTINGS,
     Answers,
-    Pacer,
     RunFailed,
     RunnerSettings,
     diagnose,
     effective_scenario,
+    pace,
     ready_owners,
 )
 
@@ -128,32 +128,21 @@ class _WallClock:
         self.now_s += timeout_sec
 
 
-@pytest.mark.parametrize(("window", "paced"), [((0.0, 0.0), range(0, 50)),
-                                               ((10.0, 20.0), range(10, 20))])
-def test_the_pacer_spends_wall_time_only_in_its_window(
-        window: tuple[float, float], paced: range, monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.parametrize(("until_s", "paced"), [(0.0, range(0, 50)), (20.0, range(0, 20))])
+def test_the_pacer_spends_wall_time_only_before_pace_until_s(
+        until_s: float, paced: range, monkeypatch: pytest.MonkeyPatch) -> None:
     import scenarios.ros.lockstep as ls
 
     clock = _WallClock()
     monkeypatch.setattr(ls.time, "monotonic", clock.monotonic)
-    pacer = Pacer(_settings(real_time_factor=4.0, pace_from_s=window[0], pace_until_s=window[1]))
+    settings, wall0 = _settings(real_time_factor=4.0, pace_until_s=until_s), clock.now_s
     due: dict[int, float] = {}
     for k in range(50):
         before = clock.now_s
-        pacer.pace(clock, float(k))
+        pace(clock, wall0, float(k), settings)
         due[k] = clock.now_s
-        assert k in paced or clock.now_s == before  # outside the window: no wait at all
-    t0 = paced[0]
-    for k in paced:  # step k no earlier than (k - t0) / X wall seconds after the window's start
-        assert due[k] - due[t0] == pytest.approx((k - t0) / 4.0)
-    unpaced = Pacer(_settings(real_time_factor=0.0, pace_from_s=10.0))
-    unpaced.pace(clock, 30.0)
+        assert k in paced or clock.now_s == before  # from pace_until_s on: no wait at all
+    for k in paced:  # step k no earlier than k / X wall seconds after step 0
+        assert due[k] - wall0 == pytest.approx(k / 4.0)
+    pace(clock, wall0, 100.0, _settings(real_time_factor=0.0))
     assert clock.now_s == due[49]
-
-
-def test_a_pace_window_that_ends_before_it_starts_names_the_parameter() -> None:
-    from map_interfaces.errors import NodeConfigError
-
-    with pytest.raises(NodeConfigError, match=r"^parameter 'pace_until_s': 100 is not after "
-                                              r"pace_from_s = 290 \(0 = the end\)$"):
-        Pacer(_settings(real_time_factor=50.0, pace_from_s=290.0, pace_until_s=100.0))
