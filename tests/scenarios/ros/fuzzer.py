@@ -6,7 +6,9 @@ name / position arrays, NaN and infinite values, huge arrays, bogus stamps, junk
 texts, stamped (where it has a stamp) either bogus or at the step the bed is on. Phase 1 (PHASE1_S
 wall seconds, from when every bed node reading a topic is matched with its publisher) fuzzes only
 the topics on which a foreign publisher does not stop a run (``/clock``, the operator, the events,
-the pump's command topic); phase 2 then fuzzes every topic. It prints
+the pump's command topic); phase 2 then fuzzes every topic, from when its new publishers are
+matched too (sent earlier, a well-stamped message can stop the run before the bed's graph names
+its sender). It prints
 ``phase2 <sim time ns>`` when phase 2 starts and ``sent <count>`` at the end; it exits with 3 if a
 topic has a type it cannot fuzz (the test then fails: every subscribed topic must be covered).
 """
@@ -157,6 +159,7 @@ def main() -> int:
             phase2 = True
             print(f"phase2 {now[0]}", flush=True)
             new = publishers([t for t in topics if t in stops])
+            matched(new)  # the bed's graph names a publisher about when it matches it
             pubs.update(new)
             huge |= set(new)
         for topic, pub in pubs.items():  # huge arrays in the first round of a topic only
